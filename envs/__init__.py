@@ -1,0 +1,1 @@
+"""The legged-locomotion task suite (dm_control-style) built on torchrl_cmdp's cost terms."""

@@ -1,0 +1,105 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from torch.distributions import Normal
+
+from torchrl_cmdp.modules import (
+    MultiHeadCostValue,
+    SeparateCostValues,
+    StudentActor,
+    TeacherActor,
+    count_parameters,
+    make_gaussian_actor,
+    matched_separate_width,
+)
+
+
+def test_multi_head_has_at_most_15_percent_of_separate_params_at_k10():
+    mh = MultiHeadCostValue(["observation"], 10, in_features=100, num_cells=[256, 256])
+    sep = SeparateCostValues(["observation"], 10, in_features=100, num_cells=[256, 256])
+    # Hand count: backbone (101·256 + 257·256) + heads 257·10; separate: 10·(101·256 + 257·256 + 257)
+    assert count_parameters(mh) == 101 * 256 + 257 * 256 + 257 * 10
+    assert count_parameters(sep) == 10 * (101 * 256 + 257 * 256 + 257)
+    assert count_parameters(mh) / count_parameters(sep) <= 0.15
+
+
+def test_matched_width_matches_param_count():
+    mh = MultiHeadCostValue(["observation"], 10, in_features=100, num_cells=[256, 256])
+    w = matched_separate_width(100, 10, count_parameters(mh))
+    small = SeparateCostValues(["observation"], 10, in_features=100, num_cells=[w, w])
+    bigger = SeparateCostValues(["observation"], 10, in_features=100, num_cells=[w + 1, w + 1])
+    assert count_parameters(small) <= count_parameters(mh) < count_parameters(bigger)
+
+
+def test_heads_are_linear_maps_of_one_backbone():
+    mh = MultiHeadCostValue(["a", "b"], 4, in_features=7, num_cells=[32, 16])
+    td = TensorDict({"a": torch.randn(5, 3), "b": torch.randn(5, 4)}, [5])
+    out = mh(td)["cost_value"]
+    net = mh.module
+    feat = net.backbone(torch.cat([td["a"], td["b"]], -1))
+    for k in range(4):
+        torch.testing.assert_close(out[:, k], feat @ net.heads.weight[k] + net.heads.bias[k])
+    sep = SeparateCostValues(["a", "b"], 4, in_features=7, num_cells=[8, 8])
+    out = sep(td)["cost_value"]
+    for k in range(4):
+        torch.testing.assert_close(
+            out[:, k : k + 1], sep.module.nets[k](torch.cat([td["a"], td["b"]], -1))
+        )
+
+
+def test_critic_requires_in_features():
+    with pytest.raises(ValueError, match="in_features"):
+        MultiHeadCostValue(["observation"], 3)
+    with pytest.raises(ValueError, match="num_costs"):
+        MultiHeadCostValue(["observation"], 0, in_features=3)
+
+
+def test_gaussian_actor_std_is_state_independent_and_log_prob_is_normal():
+    actor = make_gaussian_actor(["observation"], 5, 3, num_cells=[16], init_std=0.3)
+    td = actor(TensorDict({"observation": torch.randn(6, 5)}, [6]))
+    scale = td["scale"]
+    torch.testing.assert_close(scale, torch.full_like(scale, 0.3))  # same for every state
+    ref = Normal(td["loc"], td["scale"]).log_prob(td["action"]).sum(-1)
+    torch.testing.assert_close(td["action_log_prob"], ref)
+
+
+def test_teacher_latent_is_encoder_of_privileged_state():
+    actor = TeacherActor(
+        obs_dim=10, privileged_dim=6, action_dim=3, latent_dim=4, encoder_cells=[8]
+    )
+    td = TensorDict({"observation": torch.randn(2, 10), "privileged": torch.randn(2, 6)}, [2])
+    out = actor(td)
+    torch.testing.assert_close(out["latent"], actor.net.encoder(td["privileged"]))
+    loc, _ = actor.net.head(torch.cat([td["observation"], out["latent"]], -1))
+    torch.testing.assert_close(out["loc"], loc)
+    # The privileged input matters.
+    td2 = td.clone()
+    td2["privileged"] = td2["privileged"] + 1.0
+    assert not torch.allclose(actor(td2)["loc"], out["loc"])
+
+
+def test_student_gru_carries_hidden_state_like_torch_gru():
+    torch.manual_seed(0)
+    student = StudentActor(obs_dim=5, action_dim=2, latent_dim=3, hidden_size=8, actor_cells=[16])
+    gru_module = student.module[0].module[0]
+    to_latent = student.module[0].module[1].module
+    obs = torch.randn(4, 5)  # 4 time steps, batch of one
+    h = torch.zeros(1, 8)
+    latents = []
+    for t in range(4):
+        td = TensorDict(
+            {
+                "observation": obs[t : t + 1],
+                "is_init": torch.tensor([[t == 0]]),
+                "student_hidden_state": h.unsqueeze(0),
+            },
+            [1],
+        )
+        out = student(td)
+        latents.append(out["student_latent"])
+        h = out["next", "student_hidden_state"][0]
+    # Reference: torch's GRU over the whole sequence with the same weights.
+    ref_gru = torch.nn.GRU(5, 8, batch_first=True)
+    ref_gru.load_state_dict(gru_module.gru.state_dict())
+    seq, _ = ref_gru(obs.unsqueeze(0))
+    torch.testing.assert_close(torch.cat(latents), to_latent(seq[0]), atol=1e-5, rtol=1e-5)

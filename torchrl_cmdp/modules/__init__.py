@@ -1,0 +1,33 @@
+"""Networks: cost critics and Gaussian actors (teacher / student)."""
+
+from torchrl_cmdp.modules.actors import (
+    ConcatInputs,
+    GaussianHead,
+    StudentActor,
+    TeacherActor,
+    TeacherActorNet,
+    make_gaussian_actor,
+)
+from torchrl_cmdp.modules.critics import (
+    MultiHeadCostNet,
+    MultiHeadCostValue,
+    SeparateCostNets,
+    SeparateCostValues,
+    count_parameters,
+    matched_separate_width,
+)
+
+__all__ = [
+    "ConcatInputs",
+    "GaussianHead",
+    "MultiHeadCostNet",
+    "MultiHeadCostValue",
+    "SeparateCostNets",
+    "SeparateCostValues",
+    "StudentActor",
+    "TeacherActor",
+    "TeacherActorNet",
+    "count_parameters",
+    "make_gaussian_actor",
+    "matched_separate_width",
+]

@@ -1,0 +1,237 @@
+"""Gaussian actors with a state-independent std: plain, teacher (privileged encoder), student (GRU)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictSequential
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.modules import MLP, GRUModule, IndependentNormal, ProbabilisticActor
+
+__all__ = [
+    "ConcatInputs",
+    "GaussianHead",
+    "TeacherActorNet",
+    "make_gaussian_actor",
+    "TeacherActor",
+    "StudentActor",
+]
+
+
+def _check_positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"'{name}' must be > 0, got {value}.")
+
+
+class GaussianHead(nn.Module):
+    """``x ↦ (loc, scale)`` with ``loc = MLP(x)`` and a learned, state-independent ``scale``.
+
+    The std is ``exp(log_std)`` with ``log_std`` initialised to ``log(init_std)`` (tensordict's
+    :class:`~tensordict.nn.AddStateIndependentNormalScale`), as in the paper's Gaussian policy.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        action_dim: int,
+        num_cells: Sequence[int] = (256, 128, 64),
+        activation_class: type[nn.Module] = nn.ELU,
+        init_std: float = 0.3,
+    ) -> None:
+        super().__init__()
+        _check_positive("init_std", init_std)
+        self.mean = MLP(
+            in_features=in_features,
+            out_features=action_dim,
+            num_cells=list(num_cells),
+            activation_class=activation_class,
+        )
+        # Small last layer: the initial policy is close to the nominal pose (action 0).
+        with torch.no_grad():
+            self.mean[-1].weight.mul_(0.01)
+            self.mean[-1].bias.zero_()
+        self.scale = AddStateIndependentNormalScale(
+            action_dim, scale_mapping="exp", init_value=float(torch.tensor(init_std).log())
+        )
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.scale(self.mean(x))
+
+
+class TeacherActorNet(nn.Module):
+    """``(o, p) ↦ (loc, scale, l)``: MLP encoder of the privileged state ``p`` into a latent ``l``,
+    then a Gaussian head on ``[o, l]``."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        privileged_dim: int,
+        action_dim: int,
+        *,
+        latent_dim: int = 16,
+        encoder_cells: Sequence[int] = (64,),
+        actor_cells: Sequence[int] = (256, 128, 64),
+        activation_class: type[nn.Module] = nn.ELU,
+        init_std: float = 0.3,
+    ) -> None:
+        super().__init__()
+        self.encoder = MLP(
+            in_features=privileged_dim,
+            out_features=latent_dim,
+            num_cells=list(encoder_cells),
+            activation_class=activation_class,
+        )
+        self.head = GaussianHead(
+            obs_dim + latent_dim, action_dim, actor_cells, activation_class, init_std
+        )
+
+    def forward(self, obs: torch.Tensor, privileged: torch.Tensor):
+        latent = self.encoder(privileged)
+        loc, scale = self.head(torch.cat([obs, latent], dim=-1))
+        return loc, scale, latent
+
+
+class ConcatInputs(nn.Module):
+    """Calls ``module`` on the concatenation (last dim) of its inputs."""
+
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.module = module
+
+    def forward(self, *xs: torch.Tensor):
+        return self.module(xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1))
+
+
+def _probabilistic(module: TensorDictModule | TensorDictSequential, spec=None) -> dict:
+    return dict(
+        module=module,
+        in_keys=["loc", "scale"],
+        out_keys=["action"],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+        spec=spec,
+    )
+
+
+def make_gaussian_actor(
+    in_keys: Sequence[NestedKey],
+    in_features: int,
+    action_dim: int,
+    *,
+    num_cells: Sequence[int] = (256, 128, 64),
+    activation_class: type[nn.Module] = nn.ELU,
+    init_std: float = 0.3,
+    spec=None,
+) -> ProbabilisticActor:
+    """A torchrl ``ProbabilisticActor``: Normal(MLP(in_keys), exp(log_std)) with log-prob output.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> actor = make_gaussian_actor(["observation"], 5, 2, num_cells=[16])
+        >>> actor(TensorDict({"observation": torch.randn(3, 5)}, [3]))["action"].shape
+        torch.Size([3, 2])
+    """
+    in_keys = [in_keys] if isinstance(in_keys, str) else list(in_keys)
+    head = GaussianHead(in_features, action_dim, num_cells, activation_class, init_std)
+    module = TensorDictModule(ConcatInputs(head), in_keys=in_keys, out_keys=["loc", "scale"])
+    return ProbabilisticActor(**_probabilistic(module, spec))
+
+
+class TeacherActor(ProbabilisticActor):
+    """The paper's teacher: privileged MLP encoder → latent, MLP actor on ``[o, latent]``.
+
+    Reads ``observation_key`` and ``privileged_key``, writes ``loc``, ``scale``, ``latent_key``
+    (for distillation), ``action`` and its log-probability.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> actor = TeacherActor(obs_dim=10, privileged_dim=6, action_dim=3, latent_dim=4)
+        >>> td = actor(TensorDict({"observation": torch.randn(2, 10), "privileged": torch.randn(2, 6)}, [2]))
+        >>> td["latent"].shape, td["action"].shape
+        (torch.Size([2, 4]), torch.Size([2, 3]))
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        privileged_dim: int,
+        action_dim: int,
+        *,
+        latent_dim: int = 16,
+        encoder_cells: Sequence[int] = (64,),
+        actor_cells: Sequence[int] = (256, 128, 64),
+        activation_class: type[nn.Module] = nn.ELU,
+        init_std: float = 0.3,
+        observation_key: NestedKey = "observation",
+        privileged_key: NestedKey = "privileged",
+        latent_key: NestedKey = "latent",
+        spec=None,
+    ) -> None:
+        net = TeacherActorNet(
+            obs_dim,
+            privileged_dim,
+            action_dim,
+            latent_dim=latent_dim,
+            encoder_cells=encoder_cells,
+            actor_cells=actor_cells,
+            activation_class=activation_class,
+            init_std=init_std,
+        )
+        module = TensorDictModule(
+            net, in_keys=[observation_key, privileged_key], out_keys=["loc", "scale", latent_key]
+        )
+        super().__init__(**_probabilistic(module, spec))
+        self.net = net
+
+
+class StudentActor(ProbabilisticActor):
+    """The paper's student: a GRU over observations predicts the teacher's latent, then the same
+    kind of MLP actor on ``[o, predicted latent]``.
+
+    The GRU is torchrl's :class:`~torchrl.modules.GRUModule` (its hidden state travels in the
+    tensordict under ``hidden_key``; add :meth:`make_tensordict_primer` to the env
+    for rollouts, and use ``torchrl.modules.set_recurrent_mode(True)`` to train on sequences).
+
+    Writes ``latent_key`` (the predicted latent ``l̄``) so that distillation can match it to the
+    teacher's ``l``: loss ``‖ā − a‖² + ‖l̄ − l‖²``.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        *,
+        latent_dim: int = 16,
+        hidden_size: int = 128,
+        actor_cells: Sequence[int] = (256, 128, 64),
+        activation_class: type[nn.Module] = nn.ELU,
+        init_std: float = 0.3,
+        observation_key: NestedKey = "observation",
+        latent_key: NestedKey = "student_latent",
+        hidden_key: str = "student_hidden_state",
+        spec=None,
+    ) -> None:
+        _check_positive("hidden_size", hidden_size)
+        gru = GRUModule(
+            input_size=obs_dim,
+            hidden_size=hidden_size,
+            in_keys=[observation_key, hidden_key],
+            out_keys=["_student_hidden", ("next", hidden_key)],
+        )
+        to_latent = TensorDictModule(
+            nn.Linear(hidden_size, latent_dim), in_keys=["_student_hidden"], out_keys=[latent_key]
+        )
+        head = GaussianHead(
+            obs_dim + latent_dim, action_dim, actor_cells, activation_class, init_std
+        )
+        actor = TensorDictModule(
+            ConcatInputs(head), in_keys=[observation_key, latent_key], out_keys=["loc", "scale"]
+        )
+        module = TensorDictSequential(gru, to_latent, actor)
+        super().__init__(**_probabilistic(module, spec))
+
+    def make_tensordict_primer(self):
+        """The env transform that initialises the GRU's hidden state at reset."""
+        return self.module[0].module[0].make_tensordict_primer()

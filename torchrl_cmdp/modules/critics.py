@@ -1,0 +1,184 @@
+"""Cost critics: one backbone with K heads, or K separate networks (the baseline)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.modules import MLP
+
+__all__ = [
+    "MultiHeadCostNet",
+    "SeparateCostNets",
+    "MultiHeadCostValue",
+    "SeparateCostValues",
+    "count_parameters",
+    "matched_separate_width",
+]
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of trainable scalars of ``module``."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+class _Concat(nn.Module):
+    """Concatenates several inputs on the last dim (so several in_keys feed one MLP)."""
+
+    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        return xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1)
+
+
+class MultiHeadCostNet(nn.Module):
+    """``x ↦ [V_1(x), ..., V_K(x)]``: one MLP backbone shared by K linear heads.
+
+    The K heads are stored as one ``Linear(hidden, K)`` — row k is head k — which is the same
+    function as K separate ``Linear(hidden, 1)`` layers at a fraction of the kernel launches.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        num_costs: int,
+        num_cells: Sequence[int] = (256, 256),
+        activation_class: type[nn.Module] = nn.ELU,
+    ) -> None:
+        super().__init__()
+        if num_costs < 1:
+            raise ValueError(f"MultiHeadCostNet: 'num_costs' must be ≥ 1, got {num_costs}.")
+        num_cells = list(num_cells)
+        self.backbone = MLP(
+            in_features=in_features,
+            out_features=num_cells[-1],
+            num_cells=num_cells[:-1],
+            activation_class=activation_class,
+            activate_last_layer=True,
+        )
+        self.heads = nn.Linear(num_cells[-1], num_costs)
+        self.num_costs = num_costs
+
+    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        return self.heads(self.backbone(_Concat()(*xs)))
+
+
+class SeparateCostNets(nn.Module):
+    """``x ↦ [V_1(x), ..., V_K(x)]`` with K independent MLPs (the multi-head baseline)."""
+
+    def __init__(
+        self,
+        in_features: int,
+        num_costs: int,
+        num_cells: Sequence[int] = (256, 256),
+        activation_class: type[nn.Module] = nn.ELU,
+    ) -> None:
+        super().__init__()
+        if num_costs < 1:
+            raise ValueError(f"SeparateCostNets: 'num_costs' must be ≥ 1, got {num_costs}.")
+        self.nets = nn.ModuleList(
+            MLP(
+                in_features=in_features,
+                out_features=1,
+                num_cells=list(num_cells),
+                activation_class=activation_class,
+            )
+            for _ in range(num_costs)
+        )
+        self.num_costs = num_costs
+
+    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        x = _Concat()(*xs)
+        return torch.cat([net(x) for net in self.nets], dim=-1)
+
+
+def _in_features(in_features: int | None, in_keys: Sequence[NestedKey]) -> int:
+    if in_features is None:
+        raise ValueError(f"'in_features' is required (total size of in_keys {list(in_keys)}).")
+    return int(in_features)
+
+
+class MultiHeadCostValue(TensorDictModule):
+    """A K-output cost critic, usable wherever torchrl expects a ``ValueOperator``.
+
+    Reads ``in_keys`` (concatenated), writes ``cost_value`` of shape ``[*batch, K]`` — the
+    value of each constraint's cost, in :class:`~torchrl_cmdp.ConstraintSet` order.
+
+    Args:
+        in_keys: observation keys (e.g. ``["observation", "privileged"]``).
+        num_costs: K.
+        in_features: total size of the concatenated inputs.
+        num_cells: backbone widths; the heads sit on the last one.
+        activation_class: backbone activation.
+        out_key: output key (default ``"cost_value"``).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> critic = MultiHeadCostValue(["observation"], num_costs=3, in_features=5, num_cells=[32, 32])
+        >>> critic(TensorDict({"observation": torch.randn(4, 5)}, [4]))["cost_value"].shape
+        torch.Size([4, 3])
+    """
+
+    def __init__(
+        self,
+        in_keys: Sequence[NestedKey],
+        num_costs: int,
+        *,
+        in_features: int | None = None,
+        num_cells: Sequence[int] = (256, 256),
+        activation_class: type[nn.Module] = nn.ELU,
+        out_key: NestedKey = "cost_value",
+    ) -> None:
+        in_keys = [in_keys] if isinstance(in_keys, str) else list(in_keys)
+        net = MultiHeadCostNet(
+            _in_features(in_features, in_keys), num_costs, num_cells, activation_class
+        )
+        super().__init__(net, in_keys=in_keys, out_keys=[out_key])
+        self.num_costs = num_costs
+
+
+class SeparateCostValues(TensorDictModule):
+    """K independent cost critics behind the interface of :class:`MultiHeadCostValue`.
+
+    ``num_cells`` sets each network's width; :func:`matched_separate_width` finds the width that
+    matches a multi-head critic's parameter count (the paper's "reduced single-head" baseline).
+    """
+
+    def __init__(
+        self,
+        in_keys: Sequence[NestedKey],
+        num_costs: int,
+        *,
+        in_features: int | None = None,
+        num_cells: Sequence[int] = (256, 256),
+        activation_class: type[nn.Module] = nn.ELU,
+        out_key: NestedKey = "cost_value",
+    ) -> None:
+        in_keys = [in_keys] if isinstance(in_keys, str) else list(in_keys)
+        net = SeparateCostNets(
+            _in_features(in_features, in_keys), num_costs, num_cells, activation_class
+        )
+        super().__init__(net, in_keys=in_keys, out_keys=[out_key])
+        self.num_costs = num_costs
+
+
+def _separate_params(in_features: int, num_costs: int, width: int, depth: int) -> int:
+    # depth hidden layers of equal width + a scalar output, per network
+    per_net = (in_features + 1) * width + (depth - 1) * (width + 1) * width + (width + 1)
+    return num_costs * per_net
+
+
+def matched_separate_width(
+    in_features: int, num_costs: int, target_params: int, depth: int = 2
+) -> int:
+    """Largest equal width of K separate depth-``depth`` MLPs with at most ``target_params`` in total."""
+    lo, hi = 1, max(2, int(math.sqrt(target_params)) + in_features + 2)
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if _separate_params(in_features, num_costs, mid, depth) <= target_params:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo

@@ -1,0 +1,37 @@
+"""TensorDict cost transforms: env signals -> ``("next", "cost")`` of shape ``[*batch, K]``."""
+
+from torchrl_cmdp.transforms.cost import (
+    SAFETY_VELOCITY_THRESHOLDS,
+    CostTransform,
+    SafetyVelocityCost,
+)
+from torchrl_cmdp.transforms.terms import (
+    CostKeyError,
+    CostTerm,
+    Indicator,
+    MaskedMean,
+    MaxOver,
+    MismatchFraction,
+    Negate,
+    OutOfRangeFraction,
+    Signal,
+    ThresholdExceedance,
+    VectorNorm,
+)
+
+__all__ = [
+    "SAFETY_VELOCITY_THRESHOLDS",
+    "CostKeyError",
+    "CostTerm",
+    "CostTransform",
+    "Indicator",
+    "MaskedMean",
+    "MaxOver",
+    "MismatchFraction",
+    "Negate",
+    "OutOfRangeFraction",
+    "SafetyVelocityCost",
+    "Signal",
+    "ThresholdExceedance",
+    "VectorNorm",
+]
