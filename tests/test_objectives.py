@@ -1,0 +1,262 @@
+"""IPO / P3O / PPO-Lag / CPO loss modules: gradients vs finite differences, hand values, errors."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_cmdp import AverageConstraint, ConstraintSet, ProbabilisticConstraint
+from torchrl_cmdp.modules import MultiHeadCostValue, make_gaussian_actor
+from torchrl_cmdp.objectives import (
+    CPOLoss,
+    IPOLoss,
+    P3OLoss,
+    PPOLagLoss,
+    SymmetryConstraint,
+    ValueAndCostCriticLoss,
+    extended_log,
+)
+from torchrl_cmdp.optim import flat_grad, flat_params, set_flat_params_
+from torchrl_cmdp.thresholds import AdaptiveThreshold
+
+CS = ConstraintSet([ProbabilisticConstraint("p", 0.1), AverageConstraint("a", 0.5, unit="m/s")])
+GAMMA = 0.9
+
+
+def _batch(actor, n=64, seed=0, cost_scale=1.0):
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        td = actor(
+            TensorDict({"observation": torch.randn(n, 3, generator=g, dtype=torch.float64)}, [n])
+        )
+    td["advantage"] = torch.randn(n, 1, generator=g, dtype=torch.float64)
+    td["cost_advantage"] = torch.randn(n, 2, generator=g, dtype=torch.float64)
+    td["next", "cost"] = torch.rand(n, 2, generator=g, dtype=torch.float64) * cost_scale
+    return td
+
+
+@pytest.fixture
+def actor():
+    torch.manual_seed(0)
+    return make_gaussian_actor(["observation"], 3, 2, num_cells=[8]).double()
+
+
+def test_adaptive_threshold_hand_values():
+    th = AdaptiveThreshold(torch.tensor([2.5, 20.0, -7.0]), alpha=0.02)
+    J = torch.tensor([10.0, 1.0, -6.0])
+    # infeasible -> J + α|d|; feasible -> d; negative limit uses |d| so the margin is positive
+    torch.testing.assert_close(th(J), torch.tensor([10.05, 20.0, -6.0 + 0.14]))
+    torch.testing.assert_close(
+        AdaptiveThreshold(torch.tensor([2.5]), enabled=False)(torch.tensor([9.0])),
+        torch.tensor([2.5]),
+    )
+    with pytest.raises(ValueError, match="K mismatch"):
+        th(torch.zeros(2))
+    with pytest.raises(ValueError, match="alpha"):
+        AdaptiveThreshold(torch.tensor([1.0]), alpha=-1)
+
+
+def test_ipo_objective_hand_value_at_old_policy(actor):
+    td = _batch(actor)
+    td["cost_advantage"] = td["cost_advantage"] - td["cost_advantage"].mean(0) + 0.001
+    loss = IPOLoss(actor, CS, gamma=GAMMA, barrier_t=100.0)
+    out = loss(td)
+    J = td["next", "cost"].mean(0) / (1 - GAMMA)
+    d = CS.discounted_limits(GAMMA).double()
+    d_i = torch.maximum(d, J + 0.02 * d.abs())
+    # ratio = 1: surrogate reward = mean of standardised advantage = 0; Ĵ = J + mean(A_C)/(1-γ)
+    J_hat = J + td["cost_advantage"].mean(0) / (1 - GAMMA)
+    torch.testing.assert_close(out["surrogate_cost"].double(), J_hat, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out["threshold"].double(), d_i, atol=1e-5, rtol=1e-5)
+    expected = -(torch.log(d_i - J_hat) / 100).sum()
+    torch.testing.assert_close(out["loss_objective"].double(), expected, atol=1e-6, rtol=1e-6)
+    assert out["kl"].abs() < 1e-10
+
+
+@pytest.mark.parametrize("clip", [None, 0.2])
+def test_ipo_gradient_equals_finite_differences(actor, clip):
+    td = _batch(actor)
+    # zero-mean cost advantages keep every barrier argument positive around θ_i
+    td["cost_advantage"] = td["cost_advantage"] - td["cost_advantage"].mean(0)
+    # a wide adaptive margin keeps the barrier on its log branch at the perturbed θ
+    loss = IPOLoss(actor, CS, gamma=GAMMA, clip_epsilon=clip, alpha=0.5)
+    loss.begin_update(td)
+    params = [p for p in actor.parameters()]
+    theta = flat_params(params)
+    # move off θ_i so the ratio (and the clipping) is non-trivial
+    set_flat_params_(
+        params,
+        theta
+        + 0.05
+        * torch.randn(theta.shape, generator=torch.Generator().manual_seed(1), dtype=theta.dtype),
+    )
+    theta = flat_params(params)
+    grad = flat_grad(loss(td)["loss_objective"], params)
+    eps = 1e-6
+    fd = torch.zeros_like(theta)
+    for i in range(theta.numel()):
+        for sgn in (1, -1):
+            e = theta.clone()
+            e[i] += sgn * eps
+            set_flat_params_(params, e)
+            with torch.no_grad():
+                fd[i] += sgn * loss(td)["loss_objective"] / (2 * eps)
+    set_flat_params_(params, theta)
+    assert loss(td)["barrier_arg"].min() > 0
+    torch.testing.assert_close(grad, fd, atol=1e-6, rtol=1e-4)
+
+
+def test_ipo_no_nan_when_barrier_argument_is_not_positive(actor):
+    # Fixed thresholds and costs far above the limits: every d − Ĵ < 0.
+    td = _batch(actor, cost_scale=10.0)
+    loss = IPOLoss(actor, CS, gamma=GAMMA, adaptive=False)
+    out = loss(td)
+    assert (out["barrier_arg"] < 0).all()
+    assert torch.isfinite(out["loss_objective"]) and out["barrier_violated"] == 2
+    grad = flat_grad(out["loss_objective"], list(actor.parameters()))
+    assert torch.isfinite(grad).all() and grad.norm() > 0
+    # The recovery direction descends the violated costs: a small step along −grad lowers Ĵ.
+    params = list(actor.parameters())
+    set_flat_params_(params, flat_params(params) - 1e-3 * grad)
+    assert (loss(td)["surrogate_cost"] < out["surrogate_cost"]).all()
+    # extended_log: log above ε, linear (C¹) below
+    x = torch.tensor([2.0, 1e-3, 0.0, -1.0], dtype=torch.float64)
+    torch.testing.assert_close(extended_log(x, 1e-3)[:2], torch.log(x[:2]))
+    torch.testing.assert_close(
+        extended_log(x, 1e-3)[2:],
+        torch.log(torch.tensor(1e-3, dtype=torch.float64)) + (x[2:] - 1e-3) / 1e-3,
+    )
+
+
+def test_reward_only_ipo_is_the_trpo_surrogate(actor):
+    td = _batch(actor)
+    loss = IPOLoss(
+        actor, ConstraintSet([], allow_empty=True), gamma=GAMMA, normalize_advantage=False
+    )
+    params = list(actor.parameters())
+    set_flat_params_(params, flat_params(params) + 0.1)
+    out = loss(td)
+    logp = actor.get_dist(td.select("observation")).log_prob(td["action"])
+    ref = (torch.exp(logp - td["action_log_prob"]) * td["advantage"][:, 0]).mean()
+    torch.testing.assert_close(out["loss_objective"], -ref)
+    assert out["barrier_arg"].numel() == 0
+
+
+def test_p3o_penalty_hand_value_and_pplag_multipliers(actor):
+    td = _batch(actor)
+    loss = P3OLoss(actor, CS, gamma=GAMMA, kappa=[20.0, 5.0])
+    out = loss(td)
+    # at ρ = 1: penalty_k = κ_k ReLU(mean A_C,k + mean c_k − D_k)
+    arg = td["cost_advantage"].mean(0) + td["next", "cost"].mean(0) - CS.limits.double()
+    torch.testing.assert_close(out["penalty_arg"].double(), arg, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(
+        out["penalty"].double(),
+        (torch.tensor([20.0, 5.0]).double() * arg.clamp_min(0)).sum(),
+        atol=1e-4,
+        rtol=1e-5,
+    )
+
+    lag = PPOLagLoss(actor, CS, gamma=GAMMA, multiplier_lr=0.5)
+    gap = td["next", "cost"].mean(0) - CS.limits.double()
+    lam = lag.update_multipliers(td)
+    torch.testing.assert_close(lam.double(), (0.5 * gap).clamp_min(0), atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="kappa"):
+        P3OLoss(actor, CS, kappa=[1.0, 2.0, 3.0])
+
+
+def test_cpo_surrogates_have_gradients(actor):
+    td = _batch(actor)
+    out = CPOLoss(actor, CS, gamma=GAMMA)(td)
+    assert out["surrogate_cost"].requires_grad and out["surrogate_cost"].shape == (2,)
+    J = td["next", "cost"].mean(0) / (1 - GAMMA)
+    torch.testing.assert_close(
+        out["constraint_gap"].double(),
+        J - CS.discounted_limits(GAMMA).double(),
+        atol=1e-5,
+        rtol=1e-5,
+    )
+
+
+def test_symmetry_constraint_is_zero_for_a_symmetric_policy_and_differentiable():
+    torch.manual_seed(0)
+    actor = make_gaussian_actor(["observation"], 2, 2, num_cells=[], init_std=0.3)
+
+    def mirror_state(td):
+        td["observation"] = -td["observation"]
+        return td
+
+    sym = SymmetryConstraint(mirror_state, lambda a: -a, limit=0.1)
+    td = TensorDict({"observation": torch.randn(32, 2)}, [32])
+    lin = actor.module[0].module.module.mean[0]
+    with torch.no_grad():
+        lin.bias.zero_()  # μ(s) = Ws is odd: μ(s) = −μ(−s) -> symmetric under (Ψ_s, Ψ_a) = (−s, −a)
+    assert sym.cost(actor, td).item() < 1e-6
+    with torch.no_grad():
+        lin.bias.fill_(0.25)  # now ‖μ(s) − Ψ_a(μ(Ψ_s s))‖₁ = ‖2b‖₁ = 1.0
+    c = sym.cost(actor, td)
+    torch.testing.assert_close(c, torch.tensor(1.0))
+    c.backward()
+    assert lin.bias.grad.abs().sum() > 0
+    # inside IPO it is an extra barrier, reported separately
+    with torch.no_grad():
+        td = actor(td)
+    td["advantage"] = torch.randn(32, 1)
+    loss = IPOLoss(actor, ConstraintSet([], allow_empty=True), gamma=GAMMA, symmetry=sym)
+    loss.begin_update(td)
+    out = loss(td)
+    torch.testing.assert_close(out["symmetry_threshold"], torch.tensor(1.0 + 0.02 * 0.1))
+
+
+def test_critic_loss_one_step_reduces_both_and_checks_k():
+    torch.manual_seed(0)
+    from torchrl.modules import MLP, ValueOperator
+
+    value = ValueOperator(
+        MLP(in_features=3, out_features=1, num_cells=[16]), in_keys=["observation"]
+    )
+    cost_value = MultiHeadCostValue(["observation"], 2, in_features=3, num_cells=[16])
+    td = TensorDict(
+        {
+            "observation": torch.randn(128, 3),
+            "value_target": torch.randn(128, 1),
+            "cost_value_target": torch.randn(128, 2) * torch.tensor([0.01, 10.0]),
+        },
+        [128],
+    )
+    loss = ValueAndCostCriticLoss(value, cost_value)
+    opt = torch.optim.Adam(list(value.parameters()) + list(cost_value.parameters()), lr=1e-2)
+    first = loss(td)
+    for _ in range(50):
+        out = loss(td)
+        opt.zero_grad()
+        loss.total(out).backward()
+        opt.step()
+    last = loss(td)
+    assert (
+        last["loss_value"] < first["loss_value"]
+        and last["loss_cost_value"] < first["loss_cost_value"]
+    )
+    td["cost_value_target"] = torch.randn(128, 3)
+    with pytest.raises(ValueError, match="K mismatch"):
+        loss(td)
+
+
+def test_bad_inputs_name_the_field(actor):
+    td = _batch(actor)
+    with pytest.raises(KeyError, match="cost_advantage"):
+        IPOLoss(actor, CS, gamma=GAMMA)(td.exclude("cost_advantage"))
+    bad = td.clone()
+    bad["cost_advantage"] = torch.randn(64, 3, dtype=torch.float64)
+    with pytest.raises(ValueError, match="K mismatch.*cost_advantage"):
+        IPOLoss(actor, CS, gamma=GAMMA)(bad)
+    bad = td.clone()
+    bad["next", "cost"][0, 0] = float("nan")
+    with pytest.raises(ValueError, match="'cost' contains NaN"):
+        IPOLoss(actor, CS, gamma=GAMMA)(bad)
+    with pytest.raises(ValueError, match="K mismatch.*3 heads"):
+        IPOLoss(
+            actor, CS, cost_critic_network=MultiHeadCostValue(["observation"], 3, in_features=3)
+        )
+    with pytest.raises(ValueError, match="barrier_t"):
+        IPOLoss(actor, CS, barrier_t=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="gamma"):
+        IPOLoss(actor, CS, gamma=1.0)

@@ -1,0 +1,230 @@
+"""Baselines: P3O, PPO-Lagrangian and the CPO surrogates (its update lives in ``optim``)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
+
+from torchrl_cmdp.constraints import ConstraintSet
+from torchrl_cmdp.objectives.common import ConstrainedPolicyLoss
+
+__all__ = ["P3OLoss", "PPOLagLoss", "CPOLoss"]
+
+
+def _per_constraint(value: float | Sequence[float], K: int, name: str, cls: str) -> Tensor:
+    v = torch.as_tensor(value, dtype=torch.float32).flatten()
+    if v.numel() == 1:
+        v = v.expand(K).clone()
+    if v.numel() != K:
+        raise ValueError(f"{cls}: '{name}' has {v.numel()} values for {K} constraints.")
+    if (v < 0).any():
+        raise ValueError(f"{cls}: '{name}' must be ≥ 0, got {v.tolist()}.")
+    return v
+
+
+class _ClippedSurrogates(ConstrainedPolicyLoss):
+    """PPO-clip reward surrogate and pessimistic clipped cost surrogates (per step)."""
+
+    def __init__(
+        self,
+        actor_network,
+        constraints,
+        *,
+        gamma=0.99,
+        clip_epsilon=0.2,
+        entropy_coef=0.0,
+        normalize_advantage=True,
+        critic_network=None,
+        cost_critic_network=None,
+    ):
+        super().__init__(
+            actor_network,
+            constraints,
+            gamma=gamma,
+            critic_network=critic_network,
+            cost_critic_network=cost_critic_network,
+        )
+        if not 0 < clip_epsilon < 1:
+            raise ValueError(
+                f"{type(self).__name__}: 'clip_epsilon' must lie in (0, 1), got {clip_epsilon}."
+            )
+        self.clip_epsilon = float(clip_epsilon)
+        self.entropy_coef = float(entropy_coef)
+        self.normalize_advantage = normalize_advantage
+
+    def _surrogates(self, td: TensorDictBase, reward_adv: Tensor | None = None):
+        adv, cadv = self.advantages(td)
+        if reward_adv is not None:
+            adv = reward_adv
+        elif self.normalize_advantage:
+            adv = self.standardize(adv)
+        log_ratio, dist = self.log_ratio(td)
+        ratio = log_ratio.exp()
+        clipped = ratio.clamp(1 - self.clip_epsilon, 1 + self.clip_epsilon)
+        surr_r = torch.minimum(ratio * adv, clipped * adv).mean()
+        surr_c = self.pessimistic_cost_term(ratio, clipped, cadv)
+        diag = {
+            "surrogate_reward": surr_r.detach(),
+            "kl": self.kl(td, dist).detach(),
+            "clip_fraction": ((ratio - 1).abs() > self.clip_epsilon).float().mean().detach(),
+        }
+        entropy = dist.entropy().mean()
+        diag["entropy"] = entropy.detach()
+        if self.entropy_coef:
+            diag["loss_entropy"] = -self.entropy_coef * entropy
+        return surr_r, surr_c, adv, cadv, diag
+
+
+class P3OLoss(_ClippedSurrogates):
+    """Penalized PPO (Zhang et al., 2022): an exact ReLU penalty on the clipped cost surrogate.
+
+    .. math::
+
+        L(θ) = −L^{CLIP}_R(θ) + \\sum_k κ_k \\,\\mathrm{ReLU}\\big(L^{CLIP}_{C_k}(θ) + (1−γ)(J_k − d_k)\\big)
+
+    where ``L^CLIP_C = E[max(ρ A_C, clip(ρ) A_C)]`` and ``(1−γ)(J_k − d_k) = E[c_k] − D_k`` (per-step
+    units). Once a constraint is satisfied with margin its gradient is ignored — the behaviour
+    the paper contrasts with IPO.
+
+    Keyword Args:
+        kappa: penalty κ (scalar or one per constraint; P3O's default 20).
+    """
+
+    def __init__(
+        self,
+        actor_network,
+        constraints: ConstraintSet,
+        *,
+        kappa: float | Sequence[float] = 20.0,
+        **kwargs,
+    ) -> None:
+        super().__init__(actor_network, constraints, **kwargs)
+        self.register_buffer(
+            "kappa", _per_constraint(kappa, self.num_constraints, "kappa", "P3OLoss")
+        )
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        surr_r, surr_c, _, _, diag = self._surrogates(tensordict)
+        J = self.cost_returns(tensordict)
+        gap = (1.0 - self.gamma) * (J - self.discounted_limits)
+        penalty_arg = surr_c + gap
+        penalty = (self.kappa * torch.relu(penalty_arg)).sum()
+        return self._out(
+            loss_objective=-surr_r + penalty,
+            penalty=penalty.detach(),
+            penalty_arg=penalty_arg.detach(),
+            cost_return=J.detach(),
+            **diag,
+        )
+
+
+class PPOLagLoss(_ClippedSurrogates):
+    """PPO-Lagrangian: one non-negative multiplier per constraint.
+
+    The policy maximises the clipped surrogate of ``(A − Σ_k λ_k A_{C_k}) / (1 + Σ_k λ_k)``; after
+    each batch :meth:`update_multipliers` does projected gradient ascent on the dual,
+    ``I_k ← max(0, I_k + η (E[c_k] − D_k))``, ``λ_k = max(0, I_k + k_p (E[c_k] − D_k))``
+    (per-step units). ``k_p = 0`` is the plain Lagrangian; ``k_p > 0`` adds the proportional term
+    of PID-Lagrangian (Stooke et al., 2020) that damps the primal–dual oscillation.
+
+    Keyword Args:
+        multiplier_lr: η.
+        multiplier_kp: k_p.
+        initial_multiplier: λ_k at start (scalar or per constraint).
+    """
+
+    def __init__(
+        self,
+        actor_network,
+        constraints: ConstraintSet,
+        *,
+        multiplier_lr: float = 0.05,
+        multiplier_kp: float = 0.0,
+        initial_multiplier: float | Sequence[float] = 0.0,
+        **kwargs,
+    ) -> None:
+        super().__init__(actor_network, constraints, **kwargs)
+        if not multiplier_lr > 0:
+            raise ValueError(f"PPOLagLoss: 'multiplier_lr' must be > 0, got {multiplier_lr}.")
+        if not multiplier_kp >= 0:
+            raise ValueError(f"PPOLagLoss: 'multiplier_kp' must be ≥ 0, got {multiplier_kp}.")
+        self.multiplier_lr, self.multiplier_kp = float(multiplier_lr), float(multiplier_kp)
+        init = _per_constraint(
+            initial_multiplier, self.num_constraints, "initial_multiplier", "PPOLagLoss"
+        )
+        self.register_buffer("multipliers", init)
+        self.register_buffer("multiplier_integral", init.clone())
+
+    @torch.no_grad()
+    def update_multipliers(self, tensordict: TensorDictBase) -> Tensor:
+        """One dual step from the batch's costs; returns the new λ ``[K]``."""
+        gap = (1.0 - self.gamma) * (self.cost_returns(tensordict) - self.discounted_limits)
+        self.multiplier_integral.copy_(
+            (self.multiplier_integral + self.multiplier_lr * gap).clamp_min(0.0)
+        )
+        self.multipliers.copy_((self.multiplier_integral + self.multiplier_kp * gap).clamp_min(0.0))
+        return self.multipliers.clone()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        adv, cadv = self.advantages(tensordict)
+        if self.normalize_advantage:
+            adv = self.standardize(adv)
+        lam = self.multipliers
+        combined = (adv - (cadv * lam).sum(-1)) / (1.0 + lam.sum())
+        surr_r, _, _, _, diag = self._surrogates(tensordict, reward_adv=combined)
+        return self._out(
+            loss_objective=-surr_r,
+            multipliers=lam.clone(),
+            cost_return=self.cost_returns(tensordict).detach(),
+            **diag,
+        )
+
+
+class CPOLoss(ConstrainedPolicyLoss):
+    """Surrogates for Constrained Policy Optimization (Achiam et al., 2017), K constraints.
+
+    ``forward`` returns the differentiable reward surrogate ``E[ρA]`` (as ``loss_objective = −E[ρA]``)
+    and the K linearised cost surrogates ``Ĵ_k(θ) = J_k + E[ρ A_{C_k}]/(1−γ)`` (``surrogate_cost``,
+    with gradient), plus ``constraint_gap = J_k − d_k``. The update — K + 1 conjugate-gradient
+    solves and the exact dual of the trust-region QP — is :class:`~torchrl_cmdp.optim.CPOUpdater`.
+    """
+
+    def __init__(
+        self,
+        actor_network,
+        constraints: ConstraintSet,
+        *,
+        gamma: float = 0.99,
+        normalize_advantage: bool = True,
+        critic_network=None,
+        cost_critic_network=None,
+    ) -> None:
+        super().__init__(
+            actor_network,
+            constraints,
+            gamma=gamma,
+            critic_network=critic_network,
+            cost_critic_network=cost_critic_network,
+        )
+        self.normalize_advantage = normalize_advantage
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        adv, cadv = self.advantages(tensordict)
+        if self.normalize_advantage:
+            adv = self.standardize(adv)
+        log_ratio, dist = self.log_ratio(tensordict)
+        ratio = log_ratio.exp()
+        surr_r = (ratio * adv).mean()
+        J = self.cost_returns(tensordict)
+        surr_c = J + self.mean_cost_term(ratio, cadv) / (1.0 - self.gamma)
+        return self._out(
+            loss_objective=-surr_r,
+            surrogate_reward=surr_r.detach(),
+            surrogate_cost=surr_c,
+            cost_return=J.detach(),
+            constraint_gap=(J - self.discounted_limits).detach(),
+            kl=self.kl(tensordict, dist),
+        )

@@ -1,0 +1,216 @@
+"""IPO: interior-point policy optimisation with adaptive thresholds (Kim et al., Algorithm 1)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
+
+from torchrl_cmdp.constraints import ConstraintSet
+from torchrl_cmdp.objectives.common import ConstrainedPolicyLoss
+from torchrl_cmdp.objectives.symmetry import SymmetryConstraint
+from torchrl_cmdp.thresholds import AdaptiveThreshold
+
+__all__ = ["IPOLoss", "extended_log"]
+
+
+def extended_log(x: Tensor, eps: float | Tensor) -> Tensor:
+    """``log x`` for ``x ≥ ε``, continued linearly below: ``log ε + (x − ε)/ε``.
+
+    Finite everywhere, C¹ at ``ε``, and its slope ``1/ε`` where a barrier argument is ≤ 0
+    makes the gradient descend the violated costs (the defined recovery).
+    """
+    eps = torch.as_tensor(eps, dtype=x.dtype, device=x.device)
+    safe = torch.where(x > eps, x, eps)
+    return torch.where(x > eps, safe.log(), eps.log() + (x - eps) / eps)
+
+
+class IPOLoss(ConstrainedPolicyLoss):
+    """IPO objective with a log barrier per constraint, for a TRPO step or a PPO-clip step.
+
+    With ``ρ = π_θ/π_i``, standardised reward advantage ``A`` and zero-mean cost advantages
+    ``A_Ck``, the maximised objective is
+
+    .. math::
+
+        L(θ) = E[ρ A] + \\sum_k \\frac{1}{t_k} \\log\\big(d_k^i − \\hat J_k(θ)\\big),
+        \\qquad \\hat J_k(θ) = J_k(π_i) + \\frac{E[ρ A_{C_k}]}{1 − γ},
+
+    with the adaptive thresholds ``d_k^i = max(d_k, J_k(π_i) + α|d_k|)``
+    (:class:`~torchrl_cmdp.thresholds.AdaptiveThreshold`). ``loss_objective = −L``.
+    With ``clip_epsilon`` set, ``E[ρA]`` becomes PPO's clipped surrogate and each ``E[ρA_C]`` its
+    pessimistic (max) counterpart — IPO's original first-order form.
+
+    Barrier arguments ``≤ ε`` never give NaN/inf: the log continues linearly
+    (:func:`extended_log`), so the gradient descends the violated costs; ``barrier_violated``
+    counts them. For a TRPO step use :class:`~torchrl_cmdp.optim.TrustRegionUpdater`, whose line
+    search also rejects any candidate with a non-positive argument.
+
+    Args:
+        actor_network: probabilistic Gaussian actor writing ``loc``/``scale``.
+        constraints: the K constraints (empty: reward-only TRPO/PPO, same code path).
+
+    Keyword Args:
+        gamma: discount γ.
+        barrier_t: t (scalar or one per constraint; paper 100).
+        alpha: adaptive-threshold margin (paper 0.02); ``adaptive=False`` uses ``d_k`` as is.
+        clip_epsilon: ``None`` for the TRPO form, a float for the PPO-clip form.
+        entropy_coef: entropy bonus coefficient.
+        normalize_advantage: standardise the reward advantage (paper: yes).
+        barrier_eps: ε of the extended log.
+        symmetry: optional :class:`~torchrl_cmdp.objectives.SymmetryConstraint` (extra barrier).
+        critic_network / cost_critic_network: for :meth:`make_value_estimator`.
+
+    Returns (``forward``): a TensorDict with ``loss_objective`` (and ``loss_entropy``), and detached
+    diagnostics ``surrogate_reward``, ``surrogate_cost`` [K], ``cost_return`` [K], ``threshold`` [K],
+    ``barrier_arg`` [K], ``barrier``, ``barrier_violated``, ``kl``, ``entropy``, ``clip_fraction``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl_cmdp import ConstraintSet, AverageConstraint
+        >>> from torchrl_cmdp.modules import make_gaussian_actor
+        >>> actor = make_gaussian_actor(["observation"], 3, 2, num_cells=[8])
+        >>> cs = ConstraintSet([AverageConstraint("c", 0.5)])
+        >>> loss = IPOLoss(actor, cs, gamma=0.9)
+        >>> with torch.no_grad():
+        ...     td = actor(TensorDict({"observation": torch.randn(16, 3)}, [16]))
+        >>> td["advantage"] = torch.randn(16, 1); td["cost_advantage"] = torch.randn(16, 1)
+        >>> td["next", "cost"] = torch.rand(16, 1)
+        >>> out = loss(td)
+        >>> out["loss_objective"].backward()
+    """
+
+    def __init__(
+        self,
+        actor_network,
+        constraints: ConstraintSet,
+        *,
+        gamma: float = 0.99,
+        barrier_t: float | Sequence[float] = 100.0,
+        alpha: float = 0.02,
+        adaptive: bool = True,
+        clip_epsilon: float | None = None,
+        entropy_coef: float = 0.0,
+        normalize_advantage: bool = True,
+        barrier_eps: float = 1e-3,
+        symmetry: SymmetryConstraint | None = None,
+        critic_network=None,
+        cost_critic_network=None,
+    ) -> None:
+        super().__init__(
+            actor_network,
+            constraints,
+            gamma=gamma,
+            critic_network=critic_network,
+            cost_critic_network=cost_critic_network,
+        )
+        t = torch.as_tensor(barrier_t, dtype=torch.float32).flatten()
+        if t.numel() == 1:
+            t = t.expand(self.num_constraints).clone()
+        if t.numel() != self.num_constraints:
+            raise ValueError(
+                f"IPOLoss: 'barrier_t' has {t.numel()} values for {self.num_constraints} constraints."
+            )
+        if (t <= 0).any():
+            raise ValueError(f"IPOLoss: 'barrier_t' must be > 0, got {t.tolist()}.")
+        if clip_epsilon is not None and not 0 < clip_epsilon < 1:
+            raise ValueError(f"IPOLoss: 'clip_epsilon' must lie in (0, 1), got {clip_epsilon}.")
+        self.register_buffer("barrier_t", t)
+        self.threshold = AdaptiveThreshold(self.discounted_limits, alpha, enabled=adaptive)
+        self.clip_epsilon = clip_epsilon
+        self.entropy_coef = float(entropy_coef)
+        self.normalize_advantage = normalize_advantage
+        self.barrier_eps = float(barrier_eps)
+        self.symmetry = symmetry
+        # The symmetry barrier uses the mean t (t is a scalar in the paper).
+        self.symmetry_t = float(torch.as_tensor(barrier_t, dtype=torch.float32).flatten().mean())
+        self.alpha = float(alpha)
+
+    _SYM_KEY = "_cmdp_symmetry_threshold"
+
+    def begin_update(self, tensordict: TensorDictBase) -> TensorDictBase:
+        super().begin_update(tensordict)
+        if self.symmetry is not None:
+            with torch.no_grad():
+                c = self.symmetry.cost(self.actor_network, tensordict)
+            tensordict.set(
+                self._SYM_KEY,
+                self.symmetry.threshold(c, self.alpha).expand(tensordict.batch_size).clone(),
+            )
+        return tensordict
+
+    def thresholds(self, tensordict: TensorDictBase) -> Tensor:
+        """``d_k^i`` for this iteration, shape ``[K]``."""
+        return self.threshold(self.cost_returns(tensordict))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        adv, cadv = self.advantages(tensordict)
+        if self.normalize_advantage:
+            adv = self.standardize(adv)
+        log_ratio, dist = self.log_ratio(tensordict)
+        ratio = log_ratio.exp()
+        if self.clip_epsilon is None:
+            surr_r = (ratio * adv).mean()
+            cost_term = self.mean_cost_term(ratio, cadv)
+            clip_fraction = None
+        else:
+            eps = self.clip_epsilon
+            clipped = ratio.clamp(1 - eps, 1 + eps)
+            surr_r = torch.minimum(ratio * adv, clipped * adv).mean()
+            # Pessimistic for costs: the larger of the clipped and unclipped terms.
+            cost_term = self.pessimistic_cost_term(ratio, clipped, cadv)
+            clip_fraction = ((ratio - 1).abs() > eps).float().mean().detach()
+
+        J = self.cost_returns(tensordict)
+        d_i = self.threshold(J) if self.num_constraints else J
+        surr_c = J + cost_term / (1.0 - self.gamma)
+        arg = d_i - surr_c
+        barrier = (extended_log(arg, self.barrier_eps) / self.barrier_t).sum()
+        violated = (arg <= self.barrier_eps).sum()
+
+        sym = {}
+        if self.symmetry is not None:
+            s = self.symmetry.cost(self.actor_network, tensordict)
+            s_thr = tensordict.get(self._SYM_KEY, None)
+            s_thr = (
+                self.symmetry.threshold(s, self.alpha) if s_thr is None else s_thr.reshape(-1)[0]
+            )
+            s_arg = s_thr - s
+            barrier = barrier + extended_log(s_arg, self.barrier_eps) / self.symmetry_t
+            violated = violated + (s_arg <= self.barrier_eps).long()
+            sym = {
+                "symmetry_cost": s.detach(),
+                "symmetry_threshold": s_thr.detach(),
+                "symmetry_barrier_arg": s_arg.detach(),
+            }
+
+        entropy = dist.entropy().mean() if hasattr(dist, "entropy") else None
+        loss = -(surr_r + barrier)
+        out = {
+            "loss_objective": loss,
+            "surrogate_reward": surr_r.detach(),
+            "surrogate_cost": surr_c.detach(),
+            "cost_return": J.detach(),
+            "threshold": d_i.detach(),
+            "barrier_arg": arg.detach(),
+            "barrier": barrier.detach(),
+            "barrier_violated": violated.detach(),
+            "kl": self.kl(tensordict, dist).detach(),
+            "clip_fraction": clip_fraction,
+            **sym,
+        }
+        if entropy is not None:
+            out["entropy"] = entropy.detach()
+            if self.entropy_coef:
+                out["loss_entropy"] = -self.entropy_coef * entropy
+        return self._out(**out)
+
+    # -- pieces the trust-region updater needs -------------------------------------------
+    def feasibility(self, tensordict: TensorDictBase, out: TensorDict) -> Tensor:
+        """Barrier arguments (every one must stay > 0 in the line search)."""
+        args = out["barrier_arg"]
+        if "symmetry_barrier_arg" in out.keys():
+            args = torch.cat([args, out["symmetry_barrier_arg"].reshape(1)])
+        return args
