@@ -28,41 +28,19 @@ def _per_constraint(value: float | Sequence[float], K: int, name: str, cls: str)
 class _ClippedSurrogates(ConstrainedPolicyLoss):
     """PPO-clip reward surrogate and pessimistic clipped cost surrogates (per step)."""
 
-    def __init__(
-        self,
-        actor_network,
-        constraints,
-        *,
-        gamma=0.99,
-        clip_epsilon=0.2,
-        entropy_coef=0.0,
-        normalize_advantage=True,
-        critic_network=None,
-        cost_critic_network=None,
-    ):
-        super().__init__(
-            actor_network,
-            constraints,
-            gamma=gamma,
-            critic_network=critic_network,
-            cost_critic_network=cost_critic_network,
-        )
+    def __init__(self, actor_network, constraints, *, clip_epsilon=0.2, entropy_coef=0.0, **kwargs):
+        super().__init__(actor_network, constraints, **kwargs)
         if not 0 < clip_epsilon < 1:
             raise ValueError(
                 f"{type(self).__name__}: 'clip_epsilon' must lie in (0, 1), got {clip_epsilon}."
             )
         self.clip_epsilon = float(clip_epsilon)
         self.entropy_coef = float(entropy_coef)
-        self.normalize_advantage = normalize_advantage
 
-    def _surrogates(self, td: TensorDictBase, reward_adv: Tensor | None = None):
-        adv, cadv = self.advantages(td)
-        if reward_adv is not None:
-            adv = reward_adv
-        elif self.normalize_advantage:
-            adv = self.standardize(adv)
-        log_ratio, dist = self.log_ratio(td)
-        ratio = log_ratio.exp()
+    def _surrogates(self, td: TensorDictBase, multipliers: Tensor | None = None):
+        adv, cadv, ratio, dist = self.policy_terms(td)
+        if multipliers is not None:  # Lagrangian advantage (A − Σ λ_k A_Ck) / (1 + Σ λ_k)
+            adv = (adv - (cadv * multipliers).sum(-1)) / (1.0 + multipliers.sum())
         clipped = ratio.clamp(1 - self.clip_epsilon, 1 + self.clip_epsilon)
         surr_r = torch.minimum(ratio * adv, clipped * adv).mean()
         surr_c = self.pessimistic_cost_term(ratio, clipped, cadv)
@@ -169,12 +147,8 @@ class PPOLagLoss(_ClippedSurrogates):
         return self.multipliers.clone()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        adv, cadv = self.advantages(tensordict)
-        if self.normalize_advantage:
-            adv = self.standardize(adv)
         lam = self.multipliers
-        combined = (adv - (cadv * lam).sum(-1)) / (1.0 + lam.sum())
-        surr_r, _, _, _, diag = self._surrogates(tensordict, reward_adv=combined)
+        surr_r, _, _, _, diag = self._surrogates(tensordict, multipliers=lam)
         return self._out(
             loss_objective=-surr_r,
             multipliers=lam.clone(),
@@ -192,31 +166,10 @@ class CPOLoss(ConstrainedPolicyLoss):
     solves and the exact dual of the trust-region QP — is :class:`~torchrl_cmdp.optim.CPOUpdater`.
     """
 
-    def __init__(
-        self,
-        actor_network,
-        constraints: ConstraintSet,
-        *,
-        gamma: float = 0.99,
-        normalize_advantage: bool = True,
-        critic_network=None,
-        cost_critic_network=None,
-    ) -> None:
-        super().__init__(
-            actor_network,
-            constraints,
-            gamma=gamma,
-            critic_network=critic_network,
-            cost_critic_network=cost_critic_network,
-        )
-        self.normalize_advantage = normalize_advantage
+    # Same constructor as ConstrainedPolicyLoss (actor, constraints, gamma, critics, ...).
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        adv, cadv = self.advantages(tensordict)
-        if self.normalize_advantage:
-            adv = self.standardize(adv)
-        log_ratio, dist = self.log_ratio(tensordict)
-        ratio = log_ratio.exp()
+        adv, cadv, ratio, dist = self.policy_terms(tensordict)
         surr_r = (ratio * adv).mean()
         J = self.cost_returns(tensordict)
         surr_c = J + self.mean_cost_term(ratio, cadv) / (1.0 - self.gamma)

@@ -43,6 +43,7 @@ class ConstrainedPolicyLoss(LossModule):
         actor_network: a probabilistic actor (``get_dist``) writing ``loc``/``scale``.
         constraints: the constraint set (K = 0 allowed: reward-only).
         gamma: the discount γ used for ``d = D/(1 − γ)`` and ``J = E[c]/(1 − γ)``.
+        normalize_advantage: standardise the reward advantage over the batch (paper: yes).
         critic_network: value network for the reward GAE (optional).
         cost_critic_network: K-output cost critic for :class:`MultiCostGAE` (optional).
     """
@@ -91,10 +92,12 @@ class ConstrainedPolicyLoss(LossModule):
         constraints: ConstraintSet,
         *,
         gamma: float = 0.99,
+        normalize_advantage: bool = True,
         critic_network=None,
         cost_critic_network=None,
     ) -> None:
         super().__init__()
+        self.normalize_advantage = normalize_advantage
         if not isinstance(constraints, ConstraintSet):
             raise ValueError(
                 f"{type(self).__name__}: 'constraints' must be a ConstraintSet, got {type(constraints).__name__}."
@@ -269,6 +272,14 @@ class ConstrainedPolicyLoss(LossModule):
         scale_old = self._get(tensordict, self.tensor_keys.scale, "scale").detach()
         base = getattr(dist, "base_dist", dist)
         return gaussian_kl(loc_old, scale_old, base.loc, base.scale).mean()
+
+    def policy_terms(self, tensordict: TensorDictBase):
+        """``(A, A_C, ρ, dist)``: advantages (A standardised if configured), ratio, distribution."""
+        adv, cadv = self.advantages(tensordict)
+        if self.normalize_advantage:
+            adv = self.standardize(adv)
+        log_ratio, dist = self.log_ratio(tensordict)
+        return adv, cadv, log_ratio.exp(), dist
 
     @staticmethod
     def standardize(x: Tensor) -> Tensor:

@@ -58,10 +58,10 @@ class IPOLoss(ConstrainedPolicyLoss):
         alpha: adaptive-threshold margin (paper 0.02); ``adaptive=False`` uses ``d_k`` as is.
         clip_epsilon: ``None`` for the TRPO form, a float for the PPO-clip form.
         entropy_coef: entropy bonus coefficient.
-        normalize_advantage: standardise the reward advantage (paper: yes).
         barrier_eps: ε of the extended log.
         symmetry: optional :class:`~torchrl_cmdp.objectives.SymmetryConstraint` (extra barrier).
-        critic_network / cost_critic_network: for :meth:`make_value_estimator`.
+        critic_network / cost_critic_network / normalize_advantage: see
+            :class:`~torchrl_cmdp.objectives.ConstrainedPolicyLoss`.
 
     Returns (``forward``): a TensorDict with ``loss_objective`` (and ``loss_entropy``), and detached
     diagnostics ``surrogate_reward``, ``surrogate_cost`` [K], ``cost_return`` [K], ``threshold`` [K],
@@ -93,19 +93,11 @@ class IPOLoss(ConstrainedPolicyLoss):
         adaptive: bool = True,
         clip_epsilon: float | None = None,
         entropy_coef: float = 0.0,
-        normalize_advantage: bool = True,
         barrier_eps: float = 1e-3,
         symmetry: SymmetryConstraint | None = None,
-        critic_network=None,
-        cost_critic_network=None,
+        **kwargs,
     ) -> None:
-        super().__init__(
-            actor_network,
-            constraints,
-            gamma=gamma,
-            critic_network=critic_network,
-            cost_critic_network=cost_critic_network,
-        )
+        super().__init__(actor_network, constraints, gamma=gamma, **kwargs)
         t = torch.as_tensor(barrier_t, dtype=torch.float32).flatten()
         if t.numel() == 1:
             t = t.expand(self.num_constraints).clone()
@@ -121,7 +113,6 @@ class IPOLoss(ConstrainedPolicyLoss):
         self.threshold = AdaptiveThreshold(self.discounted_limits, alpha, enabled=adaptive)
         self.clip_epsilon = clip_epsilon
         self.entropy_coef = float(entropy_coef)
-        self.normalize_advantage = normalize_advantage
         self.barrier_eps = float(barrier_eps)
         self.symmetry = symmetry
         # The symmetry barrier uses the mean t (t is a scalar in the paper).
@@ -146,11 +137,7 @@ class IPOLoss(ConstrainedPolicyLoss):
         return self.threshold(self.cost_returns(tensordict))
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        adv, cadv = self.advantages(tensordict)
-        if self.normalize_advantage:
-            adv = self.standardize(adv)
-        log_ratio, dist = self.log_ratio(tensordict)
-        ratio = log_ratio.exp()
+        adv, cadv, ratio, dist = self.policy_terms(tensordict)
         if self.clip_epsilon is None:
             surr_r = (ratio * adv).mean()
             cost_term = self.mean_cost_term(ratio, cadv)
