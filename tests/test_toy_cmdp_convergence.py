@@ -48,7 +48,10 @@ CONSTRAINED = {
         0.03,
     ),
     "cpo": (
-        lambda a: (loss := CPOLoss(a, toy.constraints(), gamma=toy.GAMMA), CPOUpdater(loss, max_kl=0.02)),
+        lambda a: (
+            loss := CPOLoss(a, toy.constraints(), gamma=toy.GAMMA),
+            CPOUpdater(loss, max_kl=0.02),
+        ),
         0.08,
         0.03,
     ),
