@@ -1,6 +1,41 @@
-"""The legged-locomotion task suite (dm_control-style) built on torchrl_cmdp's cost terms."""
+"""The legged-locomotion task suite (dm_control-style) built on torchrl_cmdp's cost terms.
 
+* :class:`LeggedLocomotion` — the batched TorchRL env (``batch_size=[N]``) over
+  :class:`~envs.core.LocomotionCore`, configured by :class:`LocomotionConfig`;
+* :func:`paper_constraints`, :func:`paper_cost_transform`, :func:`symmetry_constraint` — the
+  paper's 11 constraints;
+* :func:`load` — a ``dm_env.Environment`` view (one env) over the same task code;
+* :mod:`envs.robots` — robot descriptions, built-in robots and external MJCF loading.
+"""
+
+from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
+from envs.constraints import (
+    ENV_CONSTRAINTS,
+    mirror_functions,
+    paper_constraints,
+    paper_cost_terms,
+    paper_cost_transform,
+    symmetry_constraint,
+)
+from envs.core import LocomotionCore
+from envs.dm_env_view import TASKS, LocomotionDMEnv, load
+from envs.locomotion import LeggedLocomotion
 from envs.robots import *  # noqa: F401,F403  (RobotSpec, built-in robots, MJCF builders)
 from envs.robots import __all__ as _robots_all
 
-__all__ = list(_robots_all)
+__all__ = [
+    "ENV_CONSTRAINTS",
+    "TORQUE_COEFFICIENTS",
+    "LeggedLocomotion",
+    "LocomotionConfig",
+    "LocomotionCore",
+    "LocomotionDMEnv",
+    "TASKS",
+    "load",
+    "mirror_functions",
+    "paper_constraints",
+    "paper_cost_terms",
+    "paper_cost_transform",
+    "symmetry_constraint",
+    *_robots_all,
+]

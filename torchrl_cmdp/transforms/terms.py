@@ -17,6 +17,7 @@ term                       cost                                                 
 :class:`VectorNorm`         ``scale · ‖x‖_p``                                    orth. velocity
 :class:`MaskedMean`         mean over masked elements of ``‖x_i‖_p``             contact velocity
 :class:`MaxOver`            ``max_i x_i``                                        foot height
+:class:`MeanOver`           ``(1/n) Σ_i x_i``                                    foot clearance
 :class:`Negate`             ``−term``                                            foot clearance
 :class:`Signal`             the (scalar) signal itself                           safety-gym cost
 =========================  ====================================================  ==============
@@ -42,6 +43,7 @@ __all__ = [
     "VectorNorm",
     "MaskedMean",
     "MaxOver",
+    "MeanOver",
     "Negate",
 ]
 
@@ -145,7 +147,8 @@ class OutOfRangeFraction(CostTerm):
     """Fraction of elements outside ``[low, high]``: ``(1/n) Σ_i 1[x_i < low_i or x_i > high_i]``.
 
     ``low``/``high`` are scalars or tensors broadcastable to the signal's element shape (e.g.
-    per-joint ranges ``[n_joints]``). Each element out of range adds ``1/n``.
+    per-joint ranges ``[n_joints]``). Each element out of range adds ``1/n``; with
+    ``reduce="any"`` the cost is instead the indicator that any element is out of range.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -155,8 +158,18 @@ class OutOfRangeFraction(CostTerm):
     """
 
     def __init__(
-        self, key: NestedKey, low: float | torch.Tensor, high: float | torch.Tensor
+        self,
+        key: NestedKey,
+        low: float | torch.Tensor,
+        high: float | torch.Tensor,
+        *,
+        reduce: str = "fraction",
     ) -> None:
+        if reduce not in ("fraction", "any"):
+            raise ValueError(
+                f"OutOfRangeFraction: 'reduce' must be 'fraction' or 'any', got {reduce!r}."
+            )
+        self.reduce = reduce
         self.key = _as_tuple(key)
         self.in_keys = (self.key,)
         self.low = torch.as_tensor(low, dtype=torch.float32)
@@ -168,11 +181,10 @@ class OutOfRangeFraction(CostTerm):
         x = self.read(td, self.key)
         low, high = self.low.to(x.device), self.high.to(x.device)
         outside = (x < low) | (x > high)
-        return (
-            outside.float().mean(self._event_dims(x, batch_dims))
-            if x.ndim > batch_dims
-            else outside.float()
-        )
+        if x.ndim == batch_dims:
+            return outside.float()
+        outside = outside.flatten(batch_dims)
+        return outside.any(-1).float() if self.reduce == "any" else outside.float().mean(-1)
 
 
 class Indicator(CostTerm):
@@ -319,6 +331,18 @@ class MaskedMean(CostTerm):
             mag = x.abs()
         mag, m = mag.flatten(batch_dims), mask.flatten(batch_dims).float()
         return (mag * m).sum(-1) / m.sum(-1).clamp_min(1.0)
+
+
+class MeanOver(CostTerm):
+    """``(1/n) Σ_i x_i`` over the signal's elements (e.g. the mean swing-peak foot height)."""
+
+    def __init__(self, key: NestedKey) -> None:
+        self.key = _as_tuple(key)
+        self.in_keys = (self.key,)
+
+    def compute(self, td, batch_dims):
+        x = self.read(td, self.key).float()
+        return x.flatten(batch_dims).mean(-1) if x.ndim > batch_dims else x
 
 
 class MaxOver(CostTerm):

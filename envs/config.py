@@ -1,0 +1,141 @@
+"""Configuration of the legged locomotion task (one typed dataclass, validated)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+#: Paper's torque coefficients k̂_τ per robot class (Kim et al., reward table). The biped uses
+#: Atlas's value scaled to its mass class (estimate).
+TORQUE_COEFFICIENTS: dict[str, float] = {
+    "go1": 0.025,
+    "mini_cheetah": 0.03,
+    "anymal_b": 0.005,
+    "anymal_c": 0.003,
+    "biped": 0.002,
+}
+
+
+@dataclass
+class LocomotionConfig:
+    """Blind velocity-command tracking for one robot (paper's teacher task).
+
+    Every field is validated by :meth:`validate`; errors name the field and the allowed range.
+    """
+
+    robot: str = "go1"
+    """Built-in robot name (``envs.ROBOTS``)."""
+    num_envs: int = 256
+    """Number of parallel simulations N (the env's batch size)."""
+    sim_dt: float = 0.005
+    """Physics time step (s)."""
+    decimation: int = 4
+    """Physics steps per policy step: 0.005 s × 4 = 50 Hz (see README: 50 Hz learned faster
+    per wall-clock second here than the paper's 100 Hz)."""
+    action_scale: float = 0.4
+    """σ_a in q_des = q_nominal + σ_a·a (rad)."""
+    action_clip: float = 10.0
+    """Actions are clipped to [−action_clip, action_clip] before scaling."""
+    episode_length_s: float = 20.0
+    """Time limit (s); reaching it truncates the episode."""
+    command_resample_s: float = 5.0
+    """Commands are resampled every this many seconds."""
+    command_vx: tuple[float, float] = (-1.0, 1.0)
+    """Forward velocity command range (m/s)."""
+    command_vy: tuple[float, float] = (-0.5, 0.5)
+    """Lateral velocity command range (m/s)."""
+    command_wz: tuple[float, float] = (-1.0, 1.0)
+    """Yaw-rate command range (rad/s)."""
+    gait_frequency: float = 2.0
+    """Phase-clock frequency f (Hz) in Φ = 2πft + Φ_0."""
+    phase_offsets: tuple[float, ...] | None = None
+    """Φ_0 per leg; default trot [0, π, π, 0] (quadruped) or [0, π] (biped)."""
+    tracking_kernel: str = "l2"
+    """Command-tracking reward: ``"l2"`` −k_c(‖Δv_xy‖² + Δω_z²) or ``"exp"``
+    k_c(exp(−‖Δv_xy‖²) + exp(−1.5 Δω_z²))."""
+    k_tracking: float = 10.0
+    """k_c."""
+    k_smoothness: float = 0.06
+    """k_s."""
+    torque_scale: float = 1.0
+    """s_τ in k_τ = s_τ·k̂_τ·m̄/m."""
+    k_torque: float | None = None
+    """k̂_τ; ``None`` takes the paper's value for the robot (``TORQUE_COEFFICIENTS``)."""
+    fall_height_ratio: float = 0.4
+    """Terminate when base height < ratio × nominal height."""
+    fall_tilt: float = 1.2
+    """Terminate when the base tilt (angle of body z to world z) exceeds this (rad)."""
+    com_height_ratio: tuple[float, float] = (0.6, 1.5)
+    """c_com: allowed base height as a fraction of the nominal height."""
+    com_max_tilt: float = 0.4
+    """c_com: allowed base tilt (rad)."""
+    ground_friction: float = 1.0
+    """Floor friction (privileged information; randomised by the DR issue)."""
+    height_scan_radius: float = 0.08
+    """Radius of the height-scan circle around each foot (m)."""
+    height_scan_points: int = 8
+    """Points per foot on that circle."""
+    init_noise: float = 0.1
+    """Uniform noise (rad) added to the nominal joint pose at reset."""
+    max_joint_velocity: float = 1e3
+    """|q̇| above this (rad/s) counts as a simulation blow-up (env reset, ``instability``)."""
+    nthread: int = 2
+    """Threads of ``mujoco.rollout`` (more cores: raise it; no code change)."""
+    solver: dict = field(default_factory=dict)
+    """Keyword arguments of ``envs.robots.build_mjcf`` for the contact solver; empty: its defaults
+    (elliptic cone, impratio 100, 100/50 iterations — no slower here than the pyramidal default
+    in ``benchmarks/env_throughput.py``, and feet do not creep while standing)."""
+    seed: int = 0
+    """Seed of commands, resets and initial noise."""
+
+    @property
+    def policy_dt(self) -> float:
+        return self.sim_dt * self.decimation
+
+    @property
+    def max_episode_steps(self) -> int:
+        return int(round(self.episode_length_s / self.policy_dt))
+
+    def validate(self) -> LocomotionConfig:
+        from envs.robots import ROBOTS
+
+        def bad(name: str, msg: str) -> ValueError:
+            return ValueError(f"LocomotionConfig.{name}: {msg}")
+
+        if self.robot not in ROBOTS:
+            raise bad(
+                "robot", f"unknown robot {self.robot!r}; built-in robots are {sorted(ROBOTS)}"
+            )
+        if not (isinstance(self.num_envs, int) and self.num_envs >= 1):
+            raise bad("num_envs", f"must be an integer ≥ 1, got {self.num_envs!r}")
+        if not (isinstance(self.decimation, int) and self.decimation >= 1):
+            raise bad("decimation", f"must be an integer ≥ 1, got {self.decimation!r}")
+        for name in (
+            "sim_dt",
+            "action_scale",
+            "episode_length_s",
+            "command_resample_s",
+            "gait_frequency",
+            "fall_height_ratio",
+            "fall_tilt",
+            "com_max_tilt",
+            "ground_friction",
+            "action_clip",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise bad(name, f"must be a finite number > 0, got {v!r}")
+        for name in ("command_vx", "command_vy", "command_wz", "com_height_ratio"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise bad(name, f"range low > high: ({lo}, {hi})")
+        if self.tracking_kernel not in ("l2", "exp"):
+            raise bad("tracking_kernel", f"must be 'l2' or 'exp', got {self.tracking_kernel!r}")
+        if self.nthread < 1:
+            raise bad("nthread", f"must be ≥ 1, got {self.nthread}")
+        if self.height_scan_points < 1:
+            raise bad("height_scan_points", f"must be ≥ 1, got {self.height_scan_points}")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)

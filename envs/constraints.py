@@ -1,0 +1,249 @@
+"""The paper's constraints for the legged suite: limits per robot class, cost terms, mirror maps.
+
+Ten constraints are measured by the env (``("signals", ...)`` → :class:`CostTransform`); the
+eleventh, symmetry ``‖μ(s) − Ψ_a(μ(Ψ_s(s)))‖₁``, depends on the policy and is a differentiable
+:class:`~torchrl_cmdp.objectives.SymmetryConstraint` inside the IPO objective, built from
+:func:`mirror_functions`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_cmdp import AverageConstraint, ConstraintSet, ProbabilisticConstraint
+from torchrl_cmdp.objectives import SymmetryConstraint
+from torchrl_cmdp.transforms import (
+    CostTransform,
+    Indicator,
+    MaskedMean,
+    MaxOver,
+    MeanOver,
+    MismatchFraction,
+    Negate,
+    OutOfRangeFraction,
+    VectorNorm,
+)
+
+__all__ = [
+    "ENV_CONSTRAINTS",
+    "paper_constraints",
+    "paper_cost_terms",
+    "paper_cost_transform",
+    "mirror_functions",
+    "symmetry_constraint",
+]
+
+#: per robot class: (contact velocity [m/s], foot clearance [m], foot height limit [m])
+_CLASS_LIMITS = {
+    "default": (0.2, -0.07, 0.11),
+    "small": (0.2, -0.05, 0.09),  # Go1 / Mini-Cheetah
+    "biped": (0.5, -0.15, 0.2),  # Atlas-class
+}
+_ROBOT_CLASS = {"go1": "small", "mini_cheetah": "small", "biped": "biped"}
+
+#: the order of the env-measured constraints (the cost tensor's last dim)
+ENV_CONSTRAINTS = (
+    "joint_position",
+    "joint_velocity",
+    "joint_torque",
+    "body_contact",
+    "com_frame",
+    "gait_pattern",
+    "orthogonal_velocity",
+    "contact_velocity",
+    "foot_clearance",
+    "foot_height",
+)
+
+
+def paper_constraints(
+    robot: str, *, include_symmetry: bool = False, **limit_overrides: float
+) -> ConstraintSet:
+    """The paper's constraint table for ``robot`` (limits overridable by name)."""
+    cv, fc, fh = _CLASS_LIMITS[_ROBOT_CLASS.get(robot, "default")]
+    cs = [
+        ProbabilisticConstraint("joint_position", 0.025),
+        ProbabilisticConstraint("joint_velocity", 0.025),
+        ProbabilisticConstraint("joint_torque", 0.025),
+        ProbabilisticConstraint("body_contact", 0.025),
+        ProbabilisticConstraint("com_frame", 0.025),
+        ProbabilisticConstraint("gait_pattern", 0.25),
+        AverageConstraint("orthogonal_velocity", 0.35, unit="m/s"),
+        AverageConstraint("contact_velocity", cv, unit="m/s"),
+        AverageConstraint("foot_clearance", fc, unit="m"),
+        AverageConstraint("foot_height", fh, unit="m"),
+    ]
+    if include_symmetry:
+        cs.append(AverageConstraint("symmetry", 0.1, unit="rad"))
+    out = ConstraintSet(cs)
+    return out.with_limits(limit_overrides) if limit_overrides else out
+
+
+def paper_cost_terms(core) -> list:
+    """The cost terms of the 10 env-measured constraints, in :data:`ENV_CONSTRAINTS` order."""
+    cfg = core.cfg
+    sig = "signals"
+    f32 = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32)  # noqa: E731
+    jp = core.joint_pos_ranges
+    return [
+        OutOfRangeFraction((sig, "joint_pos"), f32(jp[:, 0]), f32(jp[:, 1])),
+        OutOfRangeFraction(
+            (sig, "joint_vel"), f32(-core.velocity_limits), f32(core.velocity_limits)
+        ),
+        OutOfRangeFraction(
+            (sig, "joint_torque"), f32(-core.torque_limits), f32(core.torque_limits)
+        ),
+        Indicator((sig, "body_contact")),
+        OutOfRangeFraction(
+            (sig, "com_frame"),
+            f32([cfg.com_height_ratio[0], -1.0]),
+            f32([cfg.com_height_ratio[1], cfg.com_max_tilt]),
+            reduce="any",
+        ),
+        MismatchFraction((sig, "foot_contact"), (sig, "desired_contact")),
+        VectorNorm((sig, "orthogonal_velocity"), ord=1, scale=1 / 3),
+        MaskedMean((sig, "foot_velocity_xy"), (sig, "foot_contact")),
+        Negate(MeanOver((sig, "foot_clearance"))),
+        MaxOver((sig, "foot_height")),
+    ]
+
+
+def paper_cost_transform(env, **limit_overrides: float) -> CostTransform:
+    """``CostTransform`` with the 10 env-measured constraints for a :class:`LeggedLocomotion`."""
+    core = env.core if hasattr(env, "core") else env.base_env.core
+    cs = paper_constraints(core.cfg.robot, **limit_overrides)
+    return CostTransform(cs, paper_cost_terms(core))
+
+
+# ---------------------------------------------------------------------- symmetry
+def _mirror_name(name: str) -> str:
+    """Swaps the last lateral letter: FL → FR, RL → RR, L_hip → R_hip; "trunk" has none."""
+    for i in range(len(name) - 1, -1, -1):
+        if name[i] in "LR":
+            return name[:i] + ("R" if name[i] == "L" else "L") + name[i + 1 :]
+    return name
+
+
+def _partners(names, *, allow_self: bool = False) -> list[int]:
+    """Index of each name's mirror partner."""
+    names = list(names)
+    out = []
+    for n in names:
+        m = _mirror_name(n)
+        if m not in names:
+            if not allow_self:
+                raise ValueError(f"mirror: {n!r} has no mirror partner {m!r}")
+            m = n  # mid-plane bodies (the trunk) are their own mirror
+        out.append(names.index(m))
+    return out
+
+
+def _mirror_maps(core) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint permutation + signs and leg permutation for the reflection y → −y."""
+    spec = core.spec
+    legs = _partners(spec.leg_names)
+    perm, sign = [], []
+    leg_joints = spec.leg_joint_indices
+    M = np.diag([1.0, -1.0, 1.0])
+    for li, leg in enumerate(spec.legs):
+        partner = spec.legs[legs[li]]
+        for k, _ in enumerate(leg.joints):
+            perm.append(leg_joints[legs[li]][k])
+            # a joint angle is a rotation about its axis: mirrored axis pseudo-vector −M a
+            sign.append(
+                float(-(M @ np.asarray(leg.joint_axes[k])) @ np.asarray(partner.joint_axes[k]))
+            )
+    return np.asarray(perm), np.asarray(sign), np.asarray(legs)
+
+
+def mirror_functions(
+    core,
+) -> tuple[Callable[[TensorDictBase], TensorDictBase], Callable[[torch.Tensor], torch.Tensor]]:
+    """``(Ψ_s, Ψ_a)`` for the reflection about the base's sagittal (XZ) plane.
+
+    Ψ_a swaps left/right legs and flips lateral joint angles (abduction, hip yaw/roll); Ψ_s does the
+    same on every block of the observation and flips the lateral components of the command
+    (v_y, ω_z), gravity (g_y) and angular velocity (ω_x, ω_z). The privileged vector is mirrored
+    too (lateral velocity, per-leg blocks swapped).
+    """
+    perm, sign, legs = _mirror_maps(core)
+    nj, nl, P = core.nj, core.nl, core.cfg.height_scan_points
+    perm_t, sign_t, legs_t = (
+        torch.as_tensor(perm),
+        torch.as_tensor(sign, dtype=torch.float32),
+        torch.as_tensor(legs),
+    )
+    vec_flip = {
+        "cmd": torch.tensor([1.0, -1.0, -1.0]),
+        "grav": torch.tensor([1.0, -1.0, 1.0]),
+        "ang": torch.tensor([-1.0, 1.0, -1.0]),
+    }
+    n_hist = len(core._history_steps())
+    n_bodies = len(core.contact_bodies)
+    body_perm = torch.as_tensor(_partners(core.contact_bodies, allow_self=True))
+
+    def joints(x):  # [..., nj]
+        return x[..., perm_t] * sign_t
+
+    def per_leg(x, width=1):  # [..., nl*width]
+        return x.reshape(*x.shape[:-1], nl, width)[..., legs_t, :].reshape(x.shape)
+
+    def mirror_action(a: torch.Tensor) -> torch.Tensor:
+        return joints(a)
+
+    def mirror_observation(o: torch.Tensor) -> torch.Tensor:
+        parts, i = [], 0
+
+        def take(n):
+            nonlocal i
+            out = o[..., i : i + n]
+            i += n
+            return out
+
+        parts += [take(3) * vec_flip["cmd"], take(3) * vec_flip["grav"], take(3) * vec_flip["ang"]]
+        parts += [joints(take(nj)), joints(take(nj))]
+        for _ in range(n_hist):
+            parts += [joints(take(nj)), joints(take(nj))]
+        parts += [joints(take(nj)), joints(take(nj))]
+        parts += [per_leg(take(nl)), per_leg(take(nl))]
+        return torch.cat(parts, -1)
+
+    def mirror_privileged(p: torch.Tensor) -> torch.Tensor:
+        i = 0
+
+        def take(n):
+            nonlocal i
+            out = p[..., i : i + n]
+            i += n
+            return out
+
+        fric, height = take(1), take(1)
+        lin = take(3) * torch.tensor([1.0, -1.0, 1.0])
+        bodies = take(n_bodies)[..., body_perm]
+        impulse, air, clear = per_leg(take(nl)), per_leg(take(nl)), per_leg(take(nl))
+        scan = take(nl * P).reshape(*p.shape[:-1], nl, P)[..., legs_t, :]
+        # the scan circle is mirrored too: point angle θ → −θ
+        idx = (-torch.arange(P)) % P
+        scan = scan[..., idx].reshape(*p.shape[:-1], nl * P)
+        return torch.cat([fric, height, lin, bodies, impulse, air, clear, scan], -1)
+
+    def mirror_state(td: TensorDictBase) -> TensorDictBase:
+        if "observation" in td.keys():
+            td["observation"] = mirror_observation(td["observation"])
+        if "privileged" in td.keys():
+            td["privileged"] = mirror_privileged(td["privileged"])
+        return td
+
+    mirror_state.observation = mirror_observation  # type: ignore[attr-defined]
+    mirror_state.privileged = mirror_privileged  # type: ignore[attr-defined]
+    return mirror_state, mirror_action
+
+
+def symmetry_constraint(core, limit: float = 0.1) -> SymmetryConstraint:
+    """The paper's symmetry constraint (limit 0.1) for the robot of ``core``."""
+    mirror_state, mirror_action = mirror_functions(core)
+    return SymmetryConstraint(mirror_state, mirror_action, limit=limit)

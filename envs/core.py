@@ -1,0 +1,475 @@
+"""The locomotion task on N MuJoCo simulations, in numpy: physics, observations, rewards, signals.
+
+:class:`LocomotionCore` is the one implementation of the task. The TorchRL env
+(:class:`envs.LeggedLocomotion`) and the dm_env view (:func:`envs.load`) are thin adapters over it.
+
+Physics runs through ``mujoco.rollout`` (``nthread`` threads) on a ``[N, nstate]`` array of full
+physics states; PD control happens inside MuJoCo (position actuators, ``ctrl = q_des``). Everything
+the task needs is read from sensors over the ``decimation`` substeps that ``rollout`` returns —
+base pose and velocities, foot positions/velocities/touch, and one contact sensor per non-foot
+collision geom — so there is no per-env Python loop over contacts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
+from envs.robots import (
+    FLOOR_GEOM,
+    build_mjcf,
+    foot_sensor_names,
+    get_robot,
+    home_qpos,
+    sensor_slices,
+)
+
+_FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
+    """``[..., 4]`` (w, x, y, z) unit quaternions → ``[..., 3, 3]`` rotation matrices (body→world)."""
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def _contact_sensor_geoms(mj_spec: mujoco.MjSpec, foot_geoms: set[str]) -> list[tuple[str, str]]:
+    """Adds a contact sensor to every collidable non-foot geom; returns (geom, body) names."""
+    out = []
+    for i, g in enumerate(list(mj_spec.geoms)):
+        if g.name == FLOOR_GEOM or g.name in foot_geoms or (g.contype == 0 and g.conaffinity == 0):
+            continue
+        if not g.name:
+            g.name = f"_geom{i}"
+        mj_spec.add_sensor(
+            name=f"contact_{g.name}",
+            type=mujoco.mjtSensor.mjSENS_CONTACT,
+            objtype=mujoco.mjtObj.mjOBJ_GEOM,
+            objname=g.name,
+            intprm=[1, 0, 1],  # data = "found", no reduction, one slot: 1 if any contact
+        )
+        out.append(g.name)
+    return out
+
+
+class LocomotionCore:
+    """N simulations of one robot tracking velocity commands, with the paper's signals.
+
+    Methods return plain dicts of numpy arrays with a leading ``N`` dimension:
+    ``reset(mask)`` → observations; ``step(actions)`` → observations, rewards, signals, flags.
+    """
+
+    def __init__(self, config: LocomotionConfig) -> None:
+        self.cfg = config.validate()
+        self.spec = get_robot(config.robot)
+        mj_spec = build_mjcf(self.spec, timestep=config.sim_dt, **config.solver)
+        self._contact_geoms = _contact_sensor_geoms(mj_spec, set(self.spec.foot_geom_names))
+        self.model = mj_spec.compile()
+        floor = self.model.geom(FLOOR_GEOM).id
+        # Contacts take the higher-priority geom's friction: the ground decides (friction is
+        # "terrain friction" in the privileged state and for randomisation).
+        self.model.geom_priority[floor] = int(self.model.geom_priority.max()) + 1
+        self.model.geom_friction[floor, 0] = config.ground_friction
+        m, N = self.model, config.num_envs
+        self.N, self.nj, self.nl = N, self.spec.n_joints, self.spec.n_legs
+        self.nstate = mujoco.mj_stateSize(m, _FULL)
+        self._rollout = rollout.Rollout(nthread=config.nthread)
+        self._datas = [mujoco.MjData(m) for _ in range(config.nthread)]
+
+        # --- static quantities
+        self.q_nominal = np.asarray(self.spec.nominal_pose, dtype=np.float64)
+        self.kp = np.broadcast_to(np.asarray(self.spec.kp, dtype=np.float64), (self.nj,)).copy()
+        self.kd = np.broadcast_to(np.asarray(self.spec.kd, dtype=np.float64), (self.nj,)).copy()
+        self.torque_limits = np.broadcast_to(
+            np.asarray(self.spec.torque_limits, float), (self.nj,)
+        ).copy()
+        self.velocity_limits = np.broadcast_to(
+            np.asarray(self.spec.velocity_limits, float), (self.nj,)
+        ).copy()
+        self.joint_pos_ranges = np.asarray(self.spec.semantic_joint_ranges(), dtype=np.float64)
+        self.nominal_height = float(self.spec.nominal_base_height)
+        self.mass = float(m.body_mass.sum())
+        k_hat = (
+            config.k_torque
+            if config.k_torque is not None
+            else TORQUE_COEFFICIENTS.get(config.robot, 0.005)
+        )
+        ref_mass = self.spec.reference_mass or self.mass
+        self.k_torque = config.torque_scale * k_hat * ref_mass / self.mass
+        offsets = config.phase_offsets
+        if offsets is None:
+            offsets = (0.0, math.pi) if self.spec.is_biped else (0.0, math.pi, math.pi, 0.0)
+        if len(offsets) != self.nl:
+            raise ValueError(
+                f"LocomotionConfig.phase_offsets: need {self.nl} values, got {len(offsets)}"
+            )
+        self.phase_offsets = np.asarray(offsets, dtype=np.float64)
+        self._qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in self.spec.joint_names])
+        self._qvel_adr = np.array([m.jnt_dofadr[m.joint(j).id] for j in self.spec.joint_names])
+        self._act_order = np.array([m.actuator(a).id for a in self.spec.actuator_names])
+        s = sensor_slices(m)
+        self._s_quat, self._s_gyro, self._s_linvel, self._s_pos = (
+            s["trunk_quat"],
+            s["trunk_gyro"],
+            s["trunk_linvel"],
+            s["trunk_pos"],
+        )
+        feet = [foot_sensor_names(leg) for leg in self.spec.leg_names]
+        self._s_fpos = np.stack([np.arange(s[f["pos"]].start, s[f["pos"]].stop) for f in feet])
+        self._s_fvel = np.stack([np.arange(s[f["vel"]].start, s[f["vel"]].stop) for f in feet])
+        self._s_touch = np.array([s[f["touch"]].start for f in feet])
+        self._s_contact = np.array(
+            [s[f"contact_{g}"].start for g in self._contact_geoms], dtype=int
+        )
+        bodies = [m.body(int(m.geom_bodyid[m.geom(g).id])).name for g in self._contact_geoms]
+        self.contact_bodies = list(dict.fromkeys(bodies))
+        self._contact_body_index = np.array(
+            [self.contact_bodies.index(b) for b in bodies], dtype=int
+        )
+        self.foot_radius = float(self.spec.foot_radius)
+        ang = np.linspace(0, 2 * np.pi, config.height_scan_points, endpoint=False)
+        self._scan_offsets = config.height_scan_radius * np.stack([np.cos(ang), np.sin(ang)], -1)
+
+        # initial state template
+        d = mujoco.MjData(m)
+        d.qpos[:] = home_qpos(m)
+        mujoco.mj_forward(m, d)
+        self._home_state = np.zeros(self.nstate)
+        mujoco.mj_getState(m, d, self._home_state, _FULL)
+        self._qpos0 = 1  # FULLPHYSICS: [time, qpos, qvel, act, ...]
+
+        # --- dynamic state
+        self.rng = np.random.default_rng(config.seed)
+        self.state = np.tile(self._home_state, (N, 1))
+        self.sensordata = np.zeros((N, m.nsensordata))
+        self.command = np.zeros((N, 3))
+        self.episode_time = np.zeros(N)
+        self.step_count = np.zeros(N, dtype=np.int64)
+        self.next_resample = np.zeros(N)
+        hist_len = self._history_steps()[-1] + 1
+        self.err_hist = np.zeros((N, hist_len, 2 * self.nj))  # [q_des − q, q̇] at past policy steps
+        self.q_des_hist = np.zeros((N, 2, self.nj))  # q_des at t−1, t−2
+        self.action_hist = np.zeros((N, 2, self.nj))  # a at t−1, t−2
+        self.air_time = np.zeros((N, self.nl))
+        self.swing_max = np.zeros((N, self.nl))
+        self.clearance = np.zeros((N, self.nl))
+        self.instability_count = 0
+        self.obs_dim, self.priv_dim = self._dims()
+
+    # ------------------------------------------------------------------ layout
+    def _history_steps(self) -> list[int]:
+        # Paper: errors at −0.02/−0.04/−0.06 s, actions at −0.01/−0.02 s (100 Hz); at other rates
+        # the nearest whole policy steps (at least one step apart).
+        k = max(1, round(0.02 / self.cfg.policy_dt))
+        return [k, 2 * k, 3 * k]
+
+    def _dims(self) -> tuple[int, int]:
+        obs = 3 + 3 + 3 + 2 * self.nj + 3 * 2 * self.nj + 2 * self.nj + 2 * self.nl
+        priv = (
+            1
+            + 1
+            + 3
+            + len(self.contact_bodies)
+            + 3 * self.nl
+            + self.nl * self.cfg.height_scan_points
+        )
+        return obs, priv
+
+    # ------------------------------------------------------------------ terrain (flat)
+    def terrain_height(self, xy: np.ndarray) -> np.ndarray:
+        """Terrain height at world ``xy`` points ``[..., 2]`` (flat ground until the terrain issue)."""
+        return np.zeros(xy.shape[:-1])
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Resets the envs where ``mask`` is True (all when ``None``); returns observations."""
+        idx = np.arange(self.N) if mask is None else np.flatnonzero(mask)
+        if idx.size:
+            n = idx.size
+            st = np.tile(self._home_state, (n, 1))
+            q = self.q_nominal + self.rng.uniform(-1, 1, (n, self.nj)) * self.cfg.init_noise
+            q = np.clip(q, *np.asarray(self.spec.joint_ranges, float).T)
+            st[:, self._qpos0 + self._qpos_adr] = q
+            yaw = self.rng.uniform(-np.pi, np.pi, n)
+            st[:, self._qpos0 + 3] = np.cos(yaw / 2)
+            st[:, self._qpos0 + 4 : self._qpos0 + 7] = np.stack(
+                [np.zeros(n), np.zeros(n), np.sin(yaw / 2)], -1
+            )
+            st[:, 0] = 0.0
+            self.state[idx] = st
+            self._sample_commands(idx)
+            self.episode_time[idx] = 0.0
+            self.step_count[idx] = 0
+            self.next_resample[idx] = self.cfg.command_resample_s
+            self.err_hist[idx] = 0.0
+            self.q_des_hist[idx] = q[:, None, :]
+            self.action_hist[idx] = 0.0
+            self.air_time[idx] = 0.0
+            self.swing_max[idx] = 0.0
+            self.clearance[idx] = 0.0
+            self.sensordata[idx] = self._sense(idx)
+        return self._observe()
+
+    def _sample_commands(self, idx: np.ndarray) -> None:
+        c = self.cfg
+        lo = np.array([c.command_vx[0], c.command_vy[0], c.command_wz[0]])
+        hi = np.array([c.command_vx[1], c.command_vy[1], c.command_wz[1]])
+        self.command[idx] = self.rng.uniform(lo, hi, (idx.size, 3))
+
+    def _sense(self, idx: np.ndarray) -> np.ndarray:
+        """Sensor readings of states ``idx`` (one forward pass each; used at reset)."""
+        d = self._datas[0]
+        out = np.zeros((idx.size, self.model.nsensordata))
+        for k, i in enumerate(idx):
+            mujoco.mj_setState(self.model, d, self.state[i], _FULL)
+            mujoco.mj_forward(self.model, d)
+            out[k] = d.sensordata
+        return out
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray) -> dict[str, np.ndarray]:
+        cfg, N = self.cfg, self.N
+        a = np.clip(
+            np.asarray(actions, dtype=np.float64).reshape(N, self.nj),
+            -cfg.action_clip,
+            cfg.action_clip,
+        )
+        a = np.nan_to_num(a)
+        q_des = self.q_nominal + cfg.action_scale * a
+        ctrl = np.empty((N, cfg.decimation, self.model.nu))
+        ctrl[:, :, self._act_order] = q_des[:, None, :]
+        t_prev = self.state[:, 0].copy()
+        bad_before = ~np.isfinite(self.state).all(1)
+        self.state[bad_before] = self._home_state  # never feed NaN to the simulator
+        states, sens = self._rollout.rollout(self.model, self._datas, self.state, ctrl)
+        new_state = states[:, -1]
+        qvel = new_state[:, 1 + self.model.nq : 1 + self.model.nq + self.model.nv]
+        # MuJoCo resets a data on a bad-QACC warning; that shows as a clock that did not advance.
+        instab = (
+            bad_before
+            | ~np.isfinite(states).all((1, 2))
+            | ~np.isfinite(sens).all((1, 2))
+            | (np.abs(qvel) > cfg.max_joint_velocity).any(1)
+            | ~np.isclose(new_state[:, 0], t_prev + cfg.decimation * cfg.sim_dt, atol=1e-6)
+        )
+        states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
+        sens = np.nan_to_num(sens, nan=0.0, posinf=0.0, neginf=0.0)
+        self.state = np.where(instab[:, None], self._home_state, new_state)
+        self.sensordata = sens[:, -1]
+
+        out = self._task_step(q_des, a, states, sens)
+        out["instability"] = instab
+        out["reward"] = np.where(instab, 0.0, out["reward"])
+        for k in ("tracking", "torque", "smoothness"):
+            out["reward_terms"][k] = np.where(instab, 0.0, out["reward_terms"][k])
+        out["terminated"] = out["terminated"] & ~instab
+        out["truncated"] = out["truncated"] | instab
+        self.instability_count += int(instab.sum())
+        if instab.any():  # blown-up envs restart now; their signals are the fresh state's
+            out["signals"] = {
+                k: np.where(_bcast(instab, v), 0, v).astype(v.dtype)
+                for k, v in out["signals"].items()
+            }
+            fresh = self.reset(instab)
+            for key in ("observation", "privileged"):
+                out[key][instab] = fresh[key][instab]
+        out["signals"]["instability"] = instab[:, None]
+        return out
+
+    def _task_step(self, q_des, a, states, sens) -> dict:
+        cfg, N = self.cfg, self.N
+        dt = cfg.policy_dt
+        nq1 = 1
+        qpos_sub = states[:, :, nq1 : nq1 + self.model.nq]
+        qvel_sub = states[:, :, nq1 + self.model.nq : nq1 + self.model.nq + self.model.nv]
+        q_sub, dq_sub = qpos_sub[..., self._qpos_adr], qvel_sub[..., self._qvel_adr]
+        tau_demand = self.kp * (q_des[:, None] - q_sub) - self.kd * dq_sub  # [N, dec, nj]
+        tau = np.clip(tau_demand, -self.torque_limits, self.torque_limits)
+        q, dq = q_sub[:, -1], dq_sub[:, -1]
+        s = sens[:, -1]
+        R = quat_to_rotmat(s[:, self._s_quat])
+        gravity_b = -R[:, 2, :]  # world −z in the body frame (R^T e_z = third row)
+        lin_vel_b, ang_vel_b = s[:, self._s_linvel], s[:, self._s_gyro]
+        base_pos = s[:, self._s_pos]
+        foot_pos = s[:, self._s_fpos]  # [N, L, 3]
+        foot_vel_sub = sens[:, :, self._s_fvel]  # [N, dec, L, 3]
+        touch_sub = sens[:, :, self._s_touch]  # [N, dec, L]
+        contact_sub = sens[:, :, self._s_contact] > 0  # [N, dec, G]
+
+        # --- time, phase, commands
+        self.episode_time += dt
+        self.step_count += 1
+        phase = 2 * np.pi * cfg.gait_frequency * self.episode_time[:, None] + self.phase_offsets
+        desired_contact = np.sin(phase) >= 0  # swing iff sin Φ < 0
+        resample = self.episode_time >= self.next_resample - 1e-9
+        if resample.any():
+            idx = np.flatnonzero(resample)
+            self._sample_commands(idx)
+            self.next_resample[idx] += cfg.command_resample_s
+
+        # --- contacts and feet
+        foot_contact = touch_sub[:, -1] > 0
+        ground = self.terrain_height(foot_pos[..., :2])
+        foot_height = foot_pos[..., 2] - self.foot_radius - ground
+        in_contact_sub = touch_sub > 0
+        slip = np.linalg.norm(foot_vel_sub[..., :2], axis=-1)  # [N, dec, L]
+        n_contact = in_contact_sub.sum(1)
+        foot_slip = np.where(
+            n_contact > 0, (slip * in_contact_sub).sum(1) / np.maximum(n_contact, 1), 0.0
+        )
+        foot_impulse = touch_sub.sum(1) * cfg.sim_dt
+        self.air_time = np.where(foot_contact, 0.0, self.air_time + dt)
+        swing = ~desired_contact
+        self.swing_max = np.where(swing, np.maximum(self.swing_max, foot_height), 0.0)
+        # clearance: the swing-peak height, recorded when the phase passes the swing's middle
+        prev_phase = phase - 2 * np.pi * cfg.gait_frequency * dt
+        peak = np.floor((prev_phase - 1.5 * np.pi) / (2 * np.pi)) != np.floor(
+            (phase - 1.5 * np.pi) / (2 * np.pi)
+        )
+        self.clearance = np.where(peak, self.swing_max, self.clearance)
+        body_contact_geom = contact_sub.any(1)
+        body_contact = np.zeros((N, len(self.contact_bodies)), dtype=bool)
+        for gi, bi in enumerate(self._contact_body_index):
+            body_contact[:, bi] |= body_contact_geom[:, gi]
+
+        # --- rewards
+        err_xy = ((self.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
+        err_wz = (self.command[:, 2] - ang_vel_b[:, 2]) ** 2
+        if cfg.tracking_kernel == "l2":
+            r_track = -cfg.k_tracking * (err_xy + err_wz)
+        else:
+            r_track = cfg.k_tracking * (np.exp(-err_xy) + np.exp(-1.5 * err_wz))
+        r_torque = -self.k_torque * (tau**2).sum(-1).mean(1)
+        q1, q2 = self.q_des_hist[:, 0], self.q_des_hist[:, 1]
+        r_smooth = -cfg.k_smoothness * (
+            ((q_des - q1) ** 2).sum(1) + ((q_des - 2 * q1 + q2) ** 2).sum(1)
+        )
+
+        # --- histories (after rewards, which use the previous targets)
+        self.err_hist = np.roll(self.err_hist, 1, axis=1)
+        self.err_hist[:, 0] = np.concatenate([q_des - q, dq], -1)
+        self.q_des_hist = np.stack([q_des, q1], 1)
+        self.action_hist = np.stack([a, self.action_hist[:, 0]], 1)
+
+        # --- termination
+        tilt = np.arccos(np.clip(-gravity_b[:, 2], -1, 1))
+        base_height = base_pos[:, 2] - self.terrain_height(base_pos[:, :2])
+        fallen = (base_height < cfg.fall_height_ratio * self.nominal_height) | (
+            tilt > cfg.fall_tilt
+        )
+        timeout = self.step_count >= cfg.max_episode_steps
+
+        signals = {
+            "joint_pos": q,
+            "joint_vel": dq,
+            "joint_torque": np.take_along_axis(
+                tau_demand, np.abs(tau_demand).argmax(1)[:, None], 1
+            )[:, 0],
+            "body_contact": body_contact,
+            "com_frame": np.stack([base_height / self.nominal_height, tilt], -1),
+            "foot_contact": foot_contact,
+            "desired_contact": desired_contact,
+            "orthogonal_velocity": np.stack(
+                [lin_vel_b[:, 2], ang_vel_b[:, 0], ang_vel_b[:, 1]], -1
+            ),
+            "foot_velocity_xy": np.where(foot_contact[..., None], foot_vel_sub[:, -1, :, :2], 0.0),
+            "foot_slip": foot_slip,
+            "foot_clearance": self.clearance.copy(),
+            "foot_height": foot_height,
+            "command": self.command.copy(),
+            "base_lin_vel": lin_vel_b,
+            "base_ang_vel": ang_vel_b,
+            "tracking_error": (err_xy + err_wz)[:, None],
+        }
+        obs = self._observe(
+            gravity_b,
+            ang_vel_b,
+            q,
+            dq,
+            phase,
+            base_height,
+            lin_vel_b,
+            body_contact,
+            foot_impulse,
+            foot_pos,
+        )
+        return {
+            **obs,
+            "reward": r_track + r_torque + r_smooth,
+            "reward_terms": {"tracking": r_track, "torque": r_torque, "smoothness": r_smooth},
+            "signals": signals,
+            "terminated": fallen,
+            "truncated": timeout & ~fallen,
+        }
+
+    # ------------------------------------------------------------------ observations
+    def _observe(
+        self,
+        gravity_b=None,
+        ang_vel_b=None,
+        q=None,
+        dq=None,
+        phase=None,
+        base_height=None,
+        lin_vel_b=None,
+        body_contact=None,
+        foot_impulse=None,
+        foot_pos=None,
+    ) -> dict[str, np.ndarray]:
+        cfg, N, st, s = self.cfg, self.N, self.state, self.sensordata
+        if q is None:  # from the stored state (reset)
+            q = st[:, 1 + self._qpos_adr]
+            dq = st[:, 1 + self.model.nq + self._qvel_adr]
+            gravity_b = -quat_to_rotmat(s[:, self._s_quat])[:, 2, :]
+            ang_vel_b, lin_vel_b = s[:, self._s_gyro], s[:, self._s_linvel]
+            phase = 2 * np.pi * cfg.gait_frequency * self.episode_time[:, None] + self.phase_offsets
+            base_height = s[:, self._s_pos][:, 2]
+            body_contact = np.zeros((N, len(self.contact_bodies)), dtype=bool)
+            foot_impulse = np.zeros((N, self.nl))
+            foot_pos = s[:, self._s_fpos]
+        hist = self.err_hist[:, self._history_steps()].reshape(N, -1)
+        observation = np.concatenate(
+            [
+                self.command,
+                gravity_b,
+                ang_vel_b,
+                q - self.q_nominal,
+                dq,
+                hist,
+                self.action_hist.reshape(N, -1),
+                np.cos(phase),
+                np.sin(phase),
+            ],
+            -1,
+        )
+        scan_xy = foot_pos[:, :, None, :2] + self._scan_offsets  # [N, L, P, 2]
+        scan = (foot_pos[:, :, None, 2] - self.terrain_height(scan_xy)).reshape(N, -1)
+        privileged = np.concatenate(
+            [
+                np.full((N, 1), self.model.geom_friction[self.model.geom(FLOOR_GEOM).id, 0]),
+                base_height[:, None],
+                lin_vel_b,
+                body_contact.astype(np.float64),
+                foot_impulse,
+                self.air_time,
+                self.clearance,
+                scan,
+            ],
+            -1,
+        )
+        return {"observation": observation, "privileged": privileged}
+
+
+def _bcast(mask: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return mask.reshape(mask.shape + (1,) * (v.ndim - 1))

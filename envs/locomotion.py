@@ -1,0 +1,168 @@
+"""``LeggedLocomotion``: the batched TorchRL env over :class:`envs.core.LocomotionCore`."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from envs.config import LocomotionConfig
+from envs.core import LocomotionCore
+
+__all__ = ["LeggedLocomotion"]
+
+_REWARD_TERMS = ("tracking", "torque", "smoothness")
+
+
+class LeggedLocomotion(EnvBase):
+    """Blind velocity-command tracking for a legged robot, N simulations in one TorchRL env.
+
+    ``batch_size = [N]``. Per step it writes
+
+    * ``observation`` (o_t: command, gravity in the body frame, body angular velocity, joint
+      positions − nominal, joint velocities, joint-error/velocity history, action history, phase
+      clock cos/sin per leg) and ``privileged`` (p_t: ground friction, body height, body linear
+      velocity, body contact state, foot contact impulse, foot air time, foot clearance, height
+      scans around each foot);
+    * ``reward`` (sum of the 3 terms) and ``("reward_terms", name)`` for tracking/torque/smoothness;
+    * ``("signals", name)``: the physical quantities the 11 constraints are computed from
+      (see :func:`envs.paper_constraints`), plus ``instability``;
+    * ``terminated`` (fall) and ``truncated`` (time limit, or a simulation blow-up that was reset).
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from envs import LeggedLocomotion, paper_cost_transform
+        >>> env = LeggedLocomotion(num_envs=8)
+        >>> env = TransformedEnv(env, paper_cost_transform(env))
+        >>> env.rollout(3)["next", "cost"].shape
+        torch.Size([8, 3, 11])
+    """
+
+    def __init__(self, config: LocomotionConfig | None = None, **overrides) -> None:
+        config = replace(config or LocomotionConfig(), **overrides).validate()
+        self.config = config
+        self.core = LocomotionCore(config)
+        super().__init__(batch_size=torch.Size([config.num_envs]), device="cpu")
+        self._last_signals = self._zero_signals()
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    def _zero_signals(self) -> dict[str, np.ndarray]:
+        """Signal arrays of the right shapes (a probe step on a scratch core would cost a step)."""
+        c, N = self.core, self.core.N
+        f = lambda *s: np.zeros((N, *s))  # noqa: E731
+        b = lambda *s: np.zeros((N, *s), dtype=bool)  # noqa: E731
+        return {
+            "joint_pos": f(c.nj),
+            "joint_vel": f(c.nj),
+            "joint_torque": f(c.nj),
+            "body_contact": b(len(c.contact_bodies)),
+            "com_frame": f(2),
+            "foot_contact": b(c.nl),
+            "desired_contact": b(c.nl),
+            "orthogonal_velocity": f(3),
+            "foot_velocity_xy": f(c.nl, 2),
+            "foot_slip": f(c.nl),
+            "foot_clearance": f(c.nl),
+            "foot_height": f(c.nl),
+            "command": f(3),
+            "base_lin_vel": f(3),
+            "base_ang_vel": f(3),
+            "tracking_error": f(1),
+            "instability": b(1),
+        }
+
+    def _make_specs(self) -> None:
+        N, c = self.core.N, self.core
+        signals = Composite(
+            {
+                k: (
+                    Categorical(2, shape=(N, *v.shape[1:]), dtype=torch.bool)
+                    if v.dtype == bool
+                    else Unbounded(shape=(N, *v.shape[1:]), dtype=torch.float32)
+                )
+                for k, v in self._last_signals.items()
+            },
+            shape=(N,),
+        )
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(N, c.obs_dim), dtype=torch.float32),
+            privileged=Unbounded(shape=(N, c.priv_dim), dtype=torch.float32),
+            signals=signals,
+            reward_terms=Composite({k: Unbounded(shape=(N, 1)) for k in _REWARD_TERMS}, shape=(N,)),
+            shape=(N,),
+        )
+        clip = self.config.action_clip
+        self.action_spec = Bounded(-clip, clip, shape=(N, c.nj), dtype=torch.float32)
+        self.reward_spec = Unbounded(shape=(N, 1), dtype=torch.float32)
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(N, 1), dtype=torch.bool),
+            terminated=Categorical(2, shape=(N, 1), dtype=torch.bool),
+            truncated=Categorical(2, shape=(N, 1), dtype=torch.bool),
+            shape=(N,),
+        )
+
+    # ------------------------------------------------------------------ conversion
+    def _to_td(self, obs: dict, signals: dict, reward_terms: dict) -> TensorDict:
+        N = self.core.N
+
+        def t(x, dtype=torch.float32):
+            return torch.as_tensor(np.ascontiguousarray(x), dtype=dtype)
+
+        sig = {
+            k: t(v, torch.bool)
+            if v.dtype == bool
+            else t(v).reshape(N, *self._last_signals[k].shape[1:])
+            for k, v in signals.items()
+        }
+        return TensorDict(
+            {
+                "observation": t(obs["observation"]),
+                "privileged": t(obs["privileged"]),
+                "signals": TensorDict(sig, [N]),
+                "reward_terms": TensorDict(
+                    {k: t(v).reshape(N, 1) for k, v in reward_terms.items()}, [N]
+                ),
+            },
+            [N],
+        )
+
+    # ------------------------------------------------------------------ EnvBase API
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict["_reset"].reshape(-1).cpu().numpy()
+        obs = self.core.reset(mask)
+        zero_terms = {k: np.zeros(self.core.N) for k in _REWARD_TERMS}
+        td = self._to_td(obs, self._last_signals, zero_terms)
+        false = torch.zeros(self.core.N, 1, dtype=torch.bool)
+        td.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
+        return td
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out = self.core.step(tensordict["action"].detach().cpu().numpy())
+        self._last_signals = out["signals"]
+        td = self._to_td(out, out["signals"], out["reward_terms"])
+        terminated = torch.as_tensor(out["terminated"]).reshape(-1, 1)
+        truncated = torch.as_tensor(out["truncated"]).reshape(-1, 1)
+        td.update(
+            {
+                "reward": torch.as_tensor(out["reward"], dtype=torch.float32).reshape(-1, 1),
+                "terminated": terminated,
+                "truncated": truncated,
+                "done": terminated | truncated,
+            }
+        )
+        return td
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.core.rng = np.random.default_rng(seed)
+
+    @property
+    def instability_count(self) -> int:
+        """Number of env resets caused by simulation blow-ups since construction."""
+        return self.core.instability_count

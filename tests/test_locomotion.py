@@ -1,0 +1,233 @@
+"""The batched legged env: specs, collector, physics sanity, constraint signals, faults, seeding."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from absl.testing import absltest
+from dm_env import test_utils
+from torchrl.collectors import Collector
+from torchrl.envs import RewardSum, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+import envs
+from envs import (
+    LeggedLocomotion,
+    LocomotionConfig,
+    LocomotionCore,
+    mirror_functions,
+    paper_cost_transform,
+)
+
+NAMES = envs.ENV_CONSTRAINTS
+
+
+def cost_env(**kw):
+    env = LeggedLocomotion(**kw)
+    env = TransformedEnv(env, paper_cost_transform(env))
+    env.append_transform(RewardSum(in_keys=["reward", "cost"]))
+    return env
+
+
+@pytest.mark.parametrize("n", [1, 8])
+def test_check_env_specs_with_the_paper_cost_transform(n):
+    env = cost_env(num_envs=n)
+    check_env_specs(env)
+    td = env.rollout(4)
+    assert td["next", "cost"].shape == (n, 4, len(NAMES))
+    assert td["next", "episode_cost"].shape == (n, 4, len(NAMES))
+    assert torch.isfinite(td["next", "cost"]).all()
+
+
+def test_works_with_torchrl_collector():
+    env = cost_env(num_envs=4)
+    collector = Collector(env, policy=None, frames_per_batch=32, total_frames=64)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and batches[0]["next", "cost"].shape == (4, 8, len(NAMES))
+
+
+def _core(**kw):
+    return LocomotionCore(LocomotionConfig(**{"num_envs": 4, **kw}))
+
+
+@pytest.mark.parametrize("robot", sorted(envs.ROBOTS))
+def test_holding_the_nominal_pose_for_two_seconds(robot):
+    core = _core(robot=robot, init_noise=0.0, num_envs=2)
+    core.reset()
+    for _ in range(int(2.0 / core.cfg.policy_dt)):
+        out = core.step(np.zeros((2, core.nj)))
+        assert not out["signals"]["body_contact"].any(), robot
+    height = out["signals"]["com_frame"][:, 0] * core.nominal_height
+    assert np.abs(height - core.nominal_height).max() < 0.03, (robot, height, core.nominal_height)
+    assert core.instability_count == 0
+
+
+def test_joint_outside_its_range_costs_one_over_n_joints():
+    core = _core(init_noise=0.0, num_envs=1)
+    core.reset()
+    terms = envs.paper_cost_terms(core)
+    lo, hi = core.joint_pos_ranges[0]  # FL hip abduction
+    a = np.zeros((1, core.nj))
+    a[0, 0] = (
+        hi + 0.15 - core.q_nominal[0]
+    ) / core.cfg.action_scale  # target 0.15 rad past the range
+    for _ in range(50):
+        out = core.step(a)
+    td = _signals_td(out)
+    assert out["signals"]["joint_pos"][0, 0] > hi
+    assert float(terms[0](td)[0]) == pytest.approx(1 / core.nj)
+
+
+def _signals_td(out):
+    from tensordict import TensorDict
+
+    sig = {k: torch.as_tensor(np.ascontiguousarray(v)) for k, v in out["signals"].items()}
+    n = next(iter(sig.values())).shape[0]
+    return TensorDict({"signals": TensorDict(sig, [n])}, [n])
+
+
+def test_foot_sliding_at_0p3_gives_contact_velocity_0p3():
+    # Near-frictionless floor: the standing robot given 0.3 m/s keeps sliding on its feet.
+    core = _core(init_noise=0.0, num_envs=1, ground_friction=1e-4)
+    core.reset()
+    for _ in range(25):  # settle on the feet first
+        core.step(np.zeros((1, core.nj)))
+    core.state[0, 1 + core.model.nq : 1 + core.model.nq + core.model.nv] = 0.0
+    core.state[0, 1 + core.model.nq + 0] = 0.3  # the whole robot moves at 0.3 m/s in x
+    out = core.step(np.zeros((1, core.nj)))
+    c_cv = float(envs.paper_cost_terms(core)[NAMES.index("contact_velocity")](_signals_td(out))[0])
+    assert out["signals"]["foot_contact"].all()
+    assert c_cv == pytest.approx(0.3, abs=0.02)
+
+
+def test_gait_cost_follows_swing_iff_sin_phase_negative():
+    core = _core(init_noise=0.0, num_envs=1)
+    core.reset()
+    term = envs.paper_cost_terms(core)[NAMES.index("gait_pattern")]
+    offsets = np.array([0.0, math.pi, math.pi, 0.0])
+    for k in range(1, 40):
+        out = core.step(np.zeros((1, core.nj)))
+        t = k * core.cfg.policy_dt
+        sin = np.sin(2 * math.pi * 2.0 * t + offsets)
+        if np.abs(sin).min() < 1e-9:  # exactly on a phase boundary: float rounding decides
+            continue
+        swing = sin < 0
+        assert (out["signals"]["desired_contact"][0] == ~swing).all()
+        # standing: every foot is in contact, so the cost is the fraction of legs meant to swing
+        if out["signals"]["foot_contact"].all():
+            assert float(term(_signals_td(out))[0]) == pytest.approx(swing.mean())
+
+
+@pytest.mark.parametrize("robot", ["go1", "anymal_c", "biped"])
+def test_mirror_of_mirror_is_identity(robot):
+    core = _core(robot=robot, num_envs=3)
+    obs = core.reset()
+    core.step(np.random.default_rng(0).normal(size=(3, core.nj)))
+    mirror_state, mirror_action = mirror_functions(core)
+    from tensordict import TensorDict
+
+    o = torch.as_tensor(core._observe()["observation"], dtype=torch.float32)
+    p = torch.as_tensor(obs["privileged"], dtype=torch.float32)
+    td = TensorDict({"observation": o, "privileged": p}, [3])
+    twice = mirror_state(mirror_state(td.clone()))
+    torch.testing.assert_close(twice["observation"], o)
+    torch.testing.assert_close(twice["privileged"], p)
+    a = torch.randn(3, core.nj)
+    torch.testing.assert_close(mirror_action(mirror_action(a)), a)
+    assert not torch.allclose(mirror_action(a), a)
+
+
+def test_mirrored_physical_state_gives_mirrored_observation():
+    # Pose the robot asymmetrically, then its mirror image; Ψ_s of one observation is the other's.
+    core = _core(init_noise=0.0, num_envs=2)
+    core.reset()
+    mirror_state, mirror_action = mirror_functions(core)
+    q = core.q_nominal.copy()
+    q[0] += 0.1  # FL abduction
+    q[4] += 0.2  # FR hip flexion
+    qm = mirror_action(torch.as_tensor(q - core.q_nominal)).numpy() + core.q_nominal
+    core.state[0, 1 + core._qpos_adr] = q
+    core.state[1, 1 + core._qpos_adr] = qm
+    core.command[:] = [[0.5, 0.3, 0.2], [0.5, -0.3, -0.2]]
+    core.sensordata = core._sense(np.arange(2))
+    o = torch.as_tensor(core._observe()["observation"], dtype=torch.float32)
+    mirrored = mirror_state.observation(o[:1])
+    # Everything but the phase clock matches the physically mirrored robot; the clock is the
+    # mirrored gait's (legs' phases swapped), which a shared clock cannot show in env 1.
+    clock = slice(core.obs_dim - 2 * core.nl, core.obs_dim)
+    torch.testing.assert_close(
+        mirrored[:, : clock.start], o[1:, : clock.start], atol=1e-5, rtol=1e-5
+    )
+    torch.testing.assert_close(
+        mirrored[0, clock].reshape(2, -1), o[0, clock].reshape(2, -1)[:, [1, 0, 3, 2]]
+    )
+
+
+def test_same_seed_same_rollout_different_seed_different_commands():
+    def run(seed):
+        env = LeggedLocomotion(num_envs=4, seed=seed)
+        torch.manual_seed(0)
+        return env.rollout(10)
+
+    a, b, c = run(1), run(1), run(2)
+    torch.testing.assert_close(a["next", "observation"], b["next", "observation"], atol=0, rtol=0)
+    assert not torch.allclose(a["signals", "command"][:, -1], c["signals", "command"][:, -1])
+
+
+def test_nan_in_one_env_resets_that_env_only():
+    core = _core(num_envs=4)
+    core.reset()
+    for _ in range(3):
+        core.step(np.zeros((4, core.nj)))
+    before = core.state.copy()
+    core.state[2, 1 + 5] = np.nan  # corrupt env 2's orientation
+    out = core.step(np.zeros((4, core.nj)))
+    assert out["instability"].tolist() == [False, False, True, False]
+    assert core.instability_count == 1 and out["truncated"][2] and not out["terminated"][2]
+    for key in ("observation", "privileged", "reward"):
+        assert np.isfinite(out[key]).all(), key
+    assert all(np.isfinite(v).all() for v in out["signals"].values())
+    assert core.episode_time[2] == 0.0 and core.episode_time[0] > 0.0
+    assert not np.allclose(core.state[0], before[0])  # the others kept simulating
+
+
+def test_nan_never_reaches_the_torchrl_outputs():
+    env = cost_env(num_envs=3)
+    env.reset()
+    env.base_env.core.state[1] = np.inf
+    td = env.rand_step()
+    assert td["next", "signals", "instability"][:, 0].tolist() == [False, True, False]
+    for key in ("observation", "privileged", "reward", "cost"):
+        assert torch.isfinite(td["next", key]).all(), key
+    assert env.base_env.instability_count == 1
+
+
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        ({"robot": "spot"}, "robot"),
+        ({"decimation": 0}, "decimation"),
+        ({"command_vx": (1.0, -1.0)}, "command_vx"),
+        ({"num_envs": 0}, "num_envs"),
+        ({"sim_dt": -0.1}, "sim_dt"),
+        ({"tracking_kernel": "huber"}, "tracking_kernel"),
+    ],
+)
+def test_invalid_configs_name_the_field(kw, field):
+    with pytest.raises(ValueError, match=f"LocomotionConfig.{field}"):
+        LeggedLocomotion(**kw)
+
+
+def _dm_env_case(robot):
+    class Case(test_utils.EnvironmentTestMixin, absltest.TestCase):
+        def make_object_under_test(self):
+            return envs.load(robot, "walk", episode_length_s=0.3)
+
+    Case.__name__ = Case.__qualname__ = f"TestDmEnv_{robot}"
+    return Case
+
+
+for _robot in sorted(envs.ROBOTS):
+    globals()[f"TestDmEnv_{_robot}"] = _dm_env_case(_robot)
