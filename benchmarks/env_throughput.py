@@ -5,8 +5,10 @@ For N ∈ {64, 256} (flat ground, Go1-class robot, random actions):
 * ``env``  — ``TransformedEnv(LeggedLocomotion, paper_cost_transform)``: ``env.rand_step`` through
   TorchRL, i.e. physics + observations + rewards + signals + the 10-constraint cost transform;
 * ``raw``  — ``mujoco.rollout`` stepping the *same* compiled model (same contact sensors, same
-  solver options, same threads, same decimation) with random PD targets: the simulator ceiling;
-* ``raw mj_step`` — one ``MjData`` per env stepped in a Python loop (single thread), for reference.
+  solver options, same threads, same decimation) from the very states and with the very PD
+  targets the env produced in the timed run (recorded, then replayed): the simulator ceiling
+  for identical physics work;
+* ``raw mj_step`` — the same inputs through a single-thread ``mj_step`` loop, for reference.
 
 Rows are also given for the contact-solver settings considered for the default (pyramidal cone
 with MuJoCo's default solver vs. elliptic cone with impratio 100 and 100 iterations). The ratio
@@ -19,6 +21,7 @@ with MuJoCo's default solver vs. elliptic cone with impratio 100 and 100 iterati
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -45,52 +48,70 @@ SOLVERS = {
 }
 
 
-def time_env(cfg: LocomotionConfig, steps: int) -> float:
+def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[str, float]:
+    """Steps/s of the env and of raw ``mujoco.rollout`` replaying the env's exact physics inputs.
+
+    The machine's speed drifts (shared cores), so each of ``rounds`` rounds times ``steps`` env
+    steps and then, right away, the replay of the same inputs; the ratio is the median of the
+    per-round ratios. A single-thread ``mj_step`` loop on part of the inputs is given for reference.
+    """
     env = LeggedLocomotion(cfg)
+    core = env.core
     env = TransformedEnv(env, paper_cost_transform(env))
     td = env.reset()
     for _ in range(3):  # warm-up
         _, td = env.step_and_maybe_reset(env.rand_action(td))
-    t = time.perf_counter()
-    for _ in range(steps):  # as a collector does: step, then reset the envs that are done
-        _, td = env.step_and_maybe_reset(env.rand_action(td))
-    return cfg.num_envs * steps / (time.perf_counter() - t)
+    rollout_fn = core._rollout.rollout
+    m = core.model
+    out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
+    env_rates, raw_rates, ratios, recorded = [], [], [], []
 
+    def recording(model, datas, initial_state, ctrl, **kw):
+        recorded.append((initial_state.copy(), ctrl.copy()))
+        return rollout_fn(model, datas, initial_state, ctrl, **kw)
 
-def time_raw(cfg: LocomotionConfig, steps: int) -> tuple[float, float]:
-    core = LeggedLocomotion(cfg).core  # the same compiled model and rollout object
-    m, N, dec = core.model, cfg.num_envs, cfg.decimation
-    rng = np.random.default_rng(0)
-    lo, hi = m.actuator_ctrlrange.T
-    state = np.tile(core._home_state, (N, 1))
-    for _ in range(3):
-        ctrl = rng.uniform(lo, hi, (N, dec, m.nu))
-        s, _ = core._rollout.rollout(m, core._datas, state, ctrl)
+    for _ in range(rounds):
+        recorded.clear()
+        core._rollout.rollout = recording
+        t = time.perf_counter()
+        for _ in range(steps):  # as a collector does: step, then reset the envs that are done
+            _, td = env.step_and_maybe_reset(env.rand_action(td))
+        env_rate = cfg.num_envs * steps / (time.perf_counter() - t)
+        core._rollout.rollout = rollout_fn
+        t = time.perf_counter()
+        for state, ctrl in recorded:  # identical physics work, nothing else
+            rollout_fn(m, core._datas, state, ctrl, state=out_state, sensordata=out_sens)
+        raw_rate = cfg.num_envs * steps / (time.perf_counter() - t)
+        env_rates.append(env_rate)
+        raw_rates.append(raw_rate)
+        ratios.append(env_rate / raw_rate)
+    data = mujoco.MjData(m)
+    sub = recorded[: max(2, steps // 6)]
     t = time.perf_counter()
-    for _ in range(steps):
-        ctrl = rng.uniform(lo, hi, (N, dec, m.nu))
-        s, _ = core._rollout.rollout(m, core._datas, state, ctrl)
-        state = s[:, -1]
-    raw = N * steps / (time.perf_counter() - t)
-    # single-thread mj_step loop, a few steps only
-    datas = [mujoco.MjData(m) for _ in range(N)]
-    for d in datas:
-        mujoco.mj_setState(m, d, core._home_state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    n_loop = max(2, steps // 5)
-    t = time.perf_counter()
-    for _ in range(n_loop):
-        ctrl = rng.uniform(lo, hi, (N, m.nu))
-        for i, d in enumerate(datas):
-            d.ctrl[:] = ctrl[i]
-            for _ in range(dec):
-                mujoco.mj_step(m, d)
-    loop = N * n_loop / (time.perf_counter() - t)
-    return raw, loop
+    for state, ctrl in sub:
+        for i in range(cfg.num_envs):
+            mujoco.mj_setState(m, data, state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            for k in range(cfg.decimation):
+                data.ctrl[:] = ctrl[i, k]
+                mujoco.mj_step(m, data)
+    loop = cfg.num_envs * len(sub) / (time.perf_counter() - t)
+    med = statistics.median
+    return {
+        "env_steps_per_s": med(env_rates),
+        "raw_rollout_steps_per_s": med(raw_rates),
+        "raw_mj_step_loop_steps_per_s": loop,
+        "env_over_raw": med(ratios),
+        "ratio_min": min(ratios),
+        "ratio_max": max(ratios),
+    }
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=60, help="timed control steps per configuration")
+    p.add_argument("--steps", type=int, default=20, help="timed control steps per round")
+    p.add_argument(
+        "--rounds", type=int, default=7, help="rounds (env, then raw replay) per configuration"
+    )
     p.add_argument(
         "--threads", type=int, default=2, help="mujoco.rollout threads (and torch threads)"
     )
@@ -100,19 +121,8 @@ def main() -> None:
     configs = [(n, s) for s in SOLVERS for n in (64, 256)]
     for n, solver in tqdm(configs, desc="configs"):
         cfg = LocomotionConfig(num_envs=n, nthread=args.threads, solver=SOLVERS[solver])
-        env_sps = time_env(cfg, args.steps)
-        raw_sps, loop_sps = time_raw(cfg, args.steps)
-        rows.append(
-            {
-                "terrain": "flat",
-                "solver": solver,
-                "N": n,
-                "env_steps_per_s": env_sps,
-                "raw_rollout_steps_per_s": raw_sps,
-                "raw_mj_step_loop_steps_per_s": loop_sps,
-                "env_over_raw": env_sps / raw_sps,
-            }
-        )
+        res = time_env_and_replay(cfg, args.steps, args.rounds)
+        rows.append({"terrain": "flat", "solver": solver, "N": n, **res})
     write_csv(rows, "env_throughput")
     fig, ax = subplots(figsize=(8, 4))
     labels = [f"{r['solver'].split(',')[0]}\nN={r['N']}" for r in rows]  # noqa: E501

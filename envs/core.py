@@ -31,17 +31,11 @@ from envs.robots import (
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
-def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
-    """``[..., 4]`` (w, x, y, z) unit quaternions → ``[..., 3, 3]`` rotation matrices (body→world)."""
-    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
+def gravity_in_body(q: np.ndarray) -> np.ndarray:
+    """World −z expressed in the body frame, ``R(q)ᵀ(0, 0, −1)``, for ``[..., 4]`` quaternions."""
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return -np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)
 
 
 def _contact_sensor_geoms(mj_spec: mujoco.MjSpec, foot_geoms: set[str]) -> list[tuple[str, str]]:
@@ -137,6 +131,9 @@ class LocomotionCore:
         self._contact_body_index = np.array(
             [self.contact_bodies.index(b) for b in bodies], dtype=int
         )
+        # geom → body incidence, so "any geom of the body in contact" is one matrix product
+        self._geom_to_body = np.zeros((len(bodies), len(self.contact_bodies)))
+        self._geom_to_body[np.arange(len(bodies)), self._contact_body_index] = 1.0
         self.foot_radius = float(self.spec.foot_radius)
         ang = np.linspace(0, 2 * np.pi, config.height_scan_points, endpoint=False)
         self._scan_offsets = config.height_scan_radius * np.stack([np.cos(ang), np.sin(ang)], -1)
@@ -166,6 +163,9 @@ class LocomotionCore:
         self.clearance = np.zeros((N, self.nl))
         self.instability_count = 0
         self.obs_dim, self.priv_dim = self._dims()
+        # rollout's output buffers, reused every step (no per-step allocation)
+        self._out_state = np.zeros((N, config.decimation, self.nstate))
+        self._out_sens = np.zeros((N, config.decimation, m.nsensordata))
 
     # ------------------------------------------------------------------ layout
     def _history_steps(self) -> list[int]:
@@ -252,7 +252,14 @@ class LocomotionCore:
         t_prev = self.state[:, 0].copy()
         bad_before = ~np.isfinite(self.state).all(1)
         self.state[bad_before] = self._home_state  # never feed NaN to the simulator
-        states, sens = self._rollout.rollout(self.model, self._datas, self.state, ctrl)
+        states, sens = self._rollout.rollout(
+            self.model,
+            self._datas,
+            self.state,
+            ctrl,
+            state=self._out_state,
+            sensordata=self._out_sens,
+        )
         new_state = states[:, -1]
         qvel = new_state[:, 1 + self.model.nq : 1 + self.model.nq + self.model.nv]
         # MuJoCo resets a data on a bad-QACC warning; that shows as a clock that did not advance.
@@ -263,10 +270,11 @@ class LocomotionCore:
             | (np.abs(qvel) > cfg.max_joint_velocity).any(1)
             | ~np.isclose(new_state[:, 0], t_prev + cfg.decimation * cfg.sim_dt, atol=1e-6)
         )
-        states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
-        sens = np.nan_to_num(sens, nan=0.0, posinf=0.0, neginf=0.0)
+        if instab.any():
+            states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
+            sens = np.nan_to_num(sens, nan=0.0, posinf=0.0, neginf=0.0)
         self.state = np.where(instab[:, None], self._home_state, new_state)
-        self.sensordata = sens[:, -1]
+        self.sensordata = sens[:, -1].copy()
 
         out = self._task_step(q_des, a, states, sens)
         out["instability"] = instab
@@ -288,7 +296,7 @@ class LocomotionCore:
         return out
 
     def _task_step(self, q_des, a, states, sens) -> dict:
-        cfg, N = self.cfg, self.N
+        cfg = self.cfg
         dt = cfg.policy_dt
         nq1 = 1
         qpos_sub = states[:, :, nq1 : nq1 + self.model.nq]
@@ -298,8 +306,7 @@ class LocomotionCore:
         tau = np.clip(tau_demand, -self.torque_limits, self.torque_limits)
         q, dq = q_sub[:, -1], dq_sub[:, -1]
         s = sens[:, -1]
-        R = quat_to_rotmat(s[:, self._s_quat])
-        gravity_b = -R[:, 2, :]  # world −z in the body frame (R^T e_z = third row)
+        gravity_b = gravity_in_body(s[:, self._s_quat])
         lin_vel_b, ang_vel_b = s[:, self._s_linvel], s[:, self._s_gyro]
         base_pos = s[:, self._s_pos]
         foot_pos = s[:, self._s_fpos]  # [N, L, 3]
@@ -338,10 +345,7 @@ class LocomotionCore:
             (phase - 1.5 * np.pi) / (2 * np.pi)
         )
         self.clearance = np.where(peak, self.swing_max, self.clearance)
-        body_contact_geom = contact_sub.any(1)
-        body_contact = np.zeros((N, len(self.contact_bodies)), dtype=bool)
-        for gi, bi in enumerate(self._contact_body_index):
-            body_contact[:, bi] |= body_contact_geom[:, gi]
+        body_contact = (contact_sub.any(1) @ self._geom_to_body) > 0
 
         # --- rewards
         err_xy = ((self.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
@@ -431,7 +435,7 @@ class LocomotionCore:
         if q is None:  # from the stored state (reset)
             q = st[:, 1 + self._qpos_adr]
             dq = st[:, 1 + self.model.nq + self._qvel_adr]
-            gravity_b = -quat_to_rotmat(s[:, self._s_quat])[:, 2, :]
+            gravity_b = gravity_in_body(s[:, self._s_quat])
             ang_vel_b, lin_vel_b = s[:, self._s_gyro], s[:, self._s_linvel]
             phase = 2 * np.pi * cfg.gait_frequency * self.episode_time[:, None] + self.phase_offsets
             base_height = s[:, self._s_pos][:, 2]

@@ -18,6 +18,10 @@ __all__ = ["LeggedLocomotion"]
 _REWARD_TERMS = ("tracking", "torque", "smoothness")
 
 
+def _expand(mask: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return mask.reshape(mask.shape[0], *([1] * (x.ndim - 1)))
+
+
 class LeggedLocomotion(EnvBase):
     """Blind velocity-command tracking for a legged robot, N simulations in one TorchRL env.
 
@@ -47,7 +51,8 @@ class LeggedLocomotion(EnvBase):
         self.config = config
         self.core = LocomotionCore(config)
         super().__init__(batch_size=torch.Size([config.num_envs]), device="cpu")
-        self._last_signals = self._zero_signals()
+        self._last_signals = self._zero_signals()  # shapes and dtypes of every signal
+        self._last_next: TensorDict | None = None
         self._make_specs()
 
     # ------------------------------------------------------------------ specs
@@ -137,16 +142,34 @@ class LeggedLocomotion(EnvBase):
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(-1).cpu().numpy()
         obs = self.core.reset(mask)
-        zero_terms = {k: np.zeros(self.core.N) for k in _REWARD_TERMS}
-        td = self._to_td(obs, self._last_signals, zero_terms)
+        if mask is not None and self._last_next is not None:
+            # Partial reset: torchrl keeps the other envs' entries, so only the observations are
+            # converted; signals and reward terms of the reset envs are zeroed in place.
+            m = torch.as_tensor(mask).reshape(-1, 1)
+            td = TensorDict(
+                {
+                    "observation": torch.as_tensor(obs["observation"], dtype=torch.float32),
+                    "privileged": torch.as_tensor(obs["privileged"], dtype=torch.float32),
+                    "signals": self._last_next["signals"].apply(
+                        lambda x: x.masked_fill(_expand(m, x), 0)
+                    ),
+                    "reward_terms": self._last_next["reward_terms"].apply(
+                        lambda x: x.masked_fill(m, 0)
+                    ),
+                },
+                [self.core.N],
+            )
+        else:
+            zero_terms = {k: np.zeros(self.core.N) for k in _REWARD_TERMS}
+            td = self._to_td(obs, self._zero_signals(), zero_terms)
         false = torch.zeros(self.core.N, 1, dtype=torch.bool)
         td.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         out = self.core.step(tensordict["action"].detach().cpu().numpy())
-        self._last_signals = out["signals"]
         td = self._to_td(out, out["signals"], out["reward_terms"])
+        self._last_next = td
         terminated = torch.as_tensor(out["terminated"]).reshape(-1, 1)
         truncated = torch.as_tensor(out["truncated"]).reshape(-1, 1)
         td.update(

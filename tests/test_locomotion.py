@@ -231,3 +231,17 @@ def _dm_env_case(robot):
 
 for _robot in sorted(envs.ROBOTS):
     globals()[f"TestDmEnv_{_robot}"] = _dm_env_case(_robot)
+
+
+def test_gravity_in_body_matches_mujoco_rotation():
+    import mujoco
+
+    from envs.core import gravity_in_body
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(5, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    for qi, g in zip(q, gravity_in_body(q)):
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, qi)
+        np.testing.assert_allclose(g, R.reshape(3, 3).T @ np.array([0.0, 0.0, -1.0]), atol=1e-12)
