@@ -11,8 +11,9 @@ state-independent std) is updated once by each optimiser for K ∈ {0, 1, 2, 5, 
 
 The costs are drawn so that every constraint is satisfied with margin (the regime a trained
 policy is in), so IPO's line search follows the same path as TRPO's and the ratio measures the
-per-constraint overhead. Before every repeat the actor is reset to the same θ₀; the reported
-time is the median of ``--repeats`` runs. Ratios are taken within this one run.
+per-constraint overhead. Before every update the actor is reset to the same θ₀. Each repeat
+times the update and, right after it, its family's K = 0 baseline; the ratio is the median of
+the per-repeat ratios (the shared cores' speed drifts; back-to-back pairs cancel that).
 
     python benchmarks/update_time.py              # full (≈ 5–8 min on 2 cores)
     python benchmarks/update_time.py --quick      # K ∈ {0, 1, 11}, 1 repeat
@@ -80,23 +81,35 @@ def build(algo: str, actor, K: int):
     ), "first-order"
 
 
+def _one_update(algo: str, K: int, actor0, td0) -> tuple[float, dict, str]:
+    actor = copy.deepcopy(actor0)  # the same θ₀ every time: the same line-search path
+    updater, family = build(algo, actor, K)
+    td = td0.clone()
+    t0 = time.perf_counter()
+    info = updater.step(td)
+    return time.perf_counter() - t0, info, family
+
+
 def time_update(algo: str, K: int, actor0, repeats: int) -> dict:
-    times, info = [], {}
+    """Median time of one update, and the median of per-repeat ratios to the K = 0 baseline of
+    its family timed right before it (shared cores drift: back-to-back pairs cancel that)."""
+    times, ratios, info, family = [], [], {}, ""
     td0 = make_batch(actor0, K)
     for _ in range(repeats):
-        actor = copy.deepcopy(actor0)
-        updater, family = build(algo, actor, K)
-        if isinstance(updater, FirstOrderUpdater):
-            updater.generator.manual_seed(0)
-        td = td0.clone()
-        t0 = time.perf_counter()
-        info = updater.step(td)
-        times.append(time.perf_counter() - t0)
+        dt, info, family = _one_update(algo, K, actor0, td0)
+        base = "TRPO" if family == "trust-region" else "PPO"
+        bt, _, _ = _one_update(base, 0, actor0, make_batch(actor0, 0))
+        times.append(dt)
+        ratios.append(dt / bt)
     return {
         "algorithm": algo,
         "family": family,
         "K": K,
         "time_s": statistics.median(times),
+        "baseline": "TRPO" if family == "trust-region" else "PPO",
+        "ratio_vs_baseline": statistics.median(ratios),
+        "ratio_min": min(ratios),
+        "ratio_max": max(ratios),
         "line_search_evals": info.get("line_search_evals", float("nan")),
         "accepted": info.get("accepted", float("nan")),
         "cg_solves": info.get("cg_solves", 1.0 if family == "trust-region" else float("nan")),
@@ -125,10 +138,6 @@ def main() -> None:
     for algo, K in tqdm(configs, desc="updates"):
         rows.append(time_update(algo, K, actor0, repeats))
     base = {r["algorithm"]: r["time_s"] for r in rows if r["K"] == 0}
-    for r in rows:
-        ref = base["TRPO"] if r["family"] == "trust-region" else base["PPO"]
-        r["baseline"] = "TRPO" if r["family"] == "trust-region" else "PPO"
-        r["ratio_vs_baseline"] = r["time_s"] / ref
 
     write_csv(rows, "update_time")
     import matplotlib.pyplot as plt

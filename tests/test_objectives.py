@@ -260,3 +260,34 @@ def test_bad_inputs_name_the_field(actor):
         IPOLoss(actor, CS, barrier_t=[1.0, 2.0, 3.0])
     with pytest.raises(ValueError, match="gamma"):
         IPOLoss(actor, CS, gamma=1.0)
+
+
+def test_set_keys_routes_inputs_and_value_estimators_write_both_advantages(actor):
+    from torchrl.modules import MLP, ValueOperator
+
+    td = _batch(actor)
+    td["my_cost_adv"] = td.pop("cost_advantage")
+    loss = IPOLoss(actor, CS, gamma=GAMMA)
+    with pytest.raises(KeyError, match="cost_advantage"):
+        loss(td)
+    loss.set_keys(cost_advantage="my_cost_adv")
+    assert torch.isfinite(loss(td)["loss_objective"])
+
+    # make_value_estimator: GAE for the reward and MultiCostGAE for the K costs, on [B, T] data
+    value = ValueOperator(
+        MLP(in_features=3, out_features=1, num_cells=[8]), in_keys=["observation"]
+    ).double()
+    critic = MultiHeadCostValue(["observation"], 2, in_features=3, num_cells=[8]).double()
+    loss = IPOLoss(actor, CS, gamma=GAMMA, critic_network=value, cost_critic_network=critic)
+    loss.make_value_estimator(lmbda=0.9)
+    seq = _batch(actor, n=10).exclude("advantage", "cost_advantage").unsqueeze(0)
+    seq["next", "observation"] = torch.randn(1, 10, 3, dtype=torch.float64)
+    seq["next", "reward"] = torch.randn(1, 10, 1, dtype=torch.float64)
+    seq["next", "done"] = torch.zeros(1, 10, 1, dtype=torch.bool)
+    seq["next", "terminated"] = torch.zeros(1, 10, 1, dtype=torch.bool)
+    loss.estimate_advantages(seq)
+    assert seq["advantage"].shape == (1, 10, 1) and seq["cost_advantage"].shape == (1, 10, 2)
+    # "center": each cost advantage has zero mean over the batch
+    torch.testing.assert_close(
+        seq["cost_advantage"].mean((0, 1)), torch.zeros(2, dtype=torch.float64), atol=1e-9, rtol=0
+    )

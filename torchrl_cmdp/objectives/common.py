@@ -10,6 +10,7 @@ from tensordict.nn import ProbabilisticTensorDictSequential
 from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import GAE
 
 from torchrl_cmdp.constraints import ConstraintSet
@@ -81,7 +82,8 @@ class ConstrainedPolicyLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    default_value_estimator = None  # GAE for the reward + MultiCostGAE, see make_value_estimator
+    #: GAE for the reward, plus :class:`MultiCostGAE` for the K costs (see make_value_estimator)
+    default_value_estimator = ValueEstimators.GAE
 
     #: key under which begin_update stores J_k per sample
     _J_KEY = "_cmdp_cost_return"
