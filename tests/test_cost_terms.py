@@ -8,6 +8,7 @@ from torchrl_cmdp.transforms import (
     Indicator,
     MaskedMean,
     MaxOver,
+    MeanOver,
     MismatchFraction,
     Negate,
     OutOfRangeFraction,
@@ -36,6 +37,27 @@ def test_out_of_range_fraction_per_joint_ranges():
     out = OutOfRangeFraction("q", low, high)(td(q=q))
     torch.testing.assert_close(out, torch.tensor([0.0, 0.25, 1.0, 0.0]))
     assert out.dtype == torch.float32
+
+
+def test_out_of_range_any_reduction():
+    # [height ratio, tilt] against [0.6, 1.4] × [-1, 0.4]: any element out -> 1
+    x = torch.tensor([[1.0, 0.1], [0.5, 0.1], [1.0, 0.9], [0.5, 0.9]])
+    low, high = torch.tensor([0.6, -1.0]), torch.tensor([1.4, 0.4])
+    torch.testing.assert_close(
+        OutOfRangeFraction("x", low, high, reduce="any")(td(x=x)),
+        torch.tensor([0.0, 1.0, 1.0, 1.0]),
+    )
+    torch.testing.assert_close(
+        OutOfRangeFraction("x", low, high)(td(x=x)), torch.tensor([0.0, 0.5, 0.5, 1.0])
+    )
+    with pytest.raises(ValueError, match="reduce"):
+        OutOfRangeFraction("x", low, high, reduce="all")
+
+
+def test_mean_over_foot_clearance():
+    h = torch.tensor([[0.04, 0.08, 0.06, 0.02]])
+    torch.testing.assert_close(MeanOver("h")(td(h=h)), torch.tensor([0.05]))
+    torch.testing.assert_close(Negate(MeanOver("h"))(td(h=h)), torch.tensor([-0.05]))
 
 
 def test_out_of_range_fraction_2d_batch_and_nested_key():
