@@ -228,12 +228,19 @@ class LocomotionCore:
         self.command[idx] = self.rng.uniform(lo, hi, (idx.size, 3))
 
     def _sense(self, idx: np.ndarray) -> np.ndarray:
-        """Sensor readings of states ``idx`` (one forward pass each; used at reset)."""
+        """Sensor readings of the freshly reset states ``idx``.
+
+        A reset state is at rest (q̇ = 0) and no contact force has acted yet, so only the
+        position-stage sensors are computed (kinematics + collision, no constraint solve); the
+        velocity/force sensors read 0.
+        """
         d = self._datas[0]
         out = np.zeros((idx.size, self.model.nsensordata))
         for k, i in enumerate(idx):
             mujoco.mj_setState(self.model, d, self.state[i], _FULL)
-            mujoco.mj_forward(self.model, d)
+            d.sensordata[:] = 0.0
+            mujoco.mj_fwdPosition(self.model, d)
+            mujoco.mj_sensorPos(self.model, d)
             out[k] = d.sensordata
         return out
 

@@ -18,10 +18,6 @@ __all__ = ["LeggedLocomotion"]
 _REWARD_TERMS = ("tracking", "torque", "smoothness")
 
 
-def _expand(mask: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    return mask.reshape(mask.shape[0], *([1] * (x.ndim - 1)))
-
-
 class LeggedLocomotion(EnvBase):
     """Blind velocity-command tracking for a legged robot, N simulations in one TorchRL env.
 
@@ -52,7 +48,6 @@ class LeggedLocomotion(EnvBase):
         self.core = LocomotionCore(config)
         super().__init__(batch_size=torch.Size([config.num_envs]), device="cpu")
         self._last_signals = self._zero_signals()  # shapes and dtypes of every signal
-        self._last_next: TensorDict | None = None
         self._make_specs()
 
     # ------------------------------------------------------------------ specs
@@ -97,13 +92,19 @@ class LeggedLocomotion(EnvBase):
         self.observation_spec = Composite(
             observation=Unbounded(shape=(N, c.obs_dim), dtype=torch.float32),
             privileged=Unbounded(shape=(N, c.priv_dim), dtype=torch.float32),
-            signals=signals,
-            reward_terms=Composite({k: Unbounded(shape=(N, 1)) for k in _REWARD_TERMS}, shape=(N,)),
             shape=(N,),
         )
         clip = self.config.action_clip
         self.action_spec = Bounded(-clip, clip, shape=(N, c.nj), dtype=torch.float32)
-        self.reward_spec = Unbounded(shape=(N, 1), dtype=torch.float32)
+        # Signals and reward terms are measurements of a transition, like the reward (and like
+        # the cost a CostTransform adds): they live in the reward spec, under "next" only, so a
+        # reset neither produces nor merges them.
+        self.reward_spec = Composite(
+            reward=Unbounded(shape=(N, 1), dtype=torch.float32),
+            signals=signals,
+            reward_terms=Composite({k: Unbounded(shape=(N, 1)) for k in _REWARD_TERMS}, shape=(N,)),
+            shape=(N,),
+        )
         self.done_spec = Composite(
             done=Categorical(2, shape=(N, 1), dtype=torch.bool),
             terminated=Categorical(2, shape=(N, 1), dtype=torch.bool),
@@ -115,15 +116,15 @@ class LeggedLocomotion(EnvBase):
     def _to_td(self, obs: dict, signals: dict, reward_terms: dict) -> TensorDict:
         N = self.core.N
 
-        def t(x, dtype=torch.float32):
-            return torch.as_tensor(np.ascontiguousarray(x), dtype=dtype)
+        def t(x):
+            # numpy does the float64 -> float32 cast and torch wraps the buffer: no torch
+            # kernels (and no intra-op threads competing with rollout's) on the hot path.
+            x = np.asarray(x)
+            return torch.from_numpy(
+                np.ascontiguousarray(x, dtype=np.bool_ if x.dtype == bool else np.float32)
+            )
 
-        sig = {
-            k: t(v, torch.bool)
-            if v.dtype == bool
-            else t(v).reshape(N, *self._last_signals[k].shape[1:])
-            for k, v in signals.items()
-        }
+        sig = {k: t(v).reshape(N, *self._last_signals[k].shape[1:]) for k, v in signals.items()}
         return TensorDict(
             {
                 "observation": t(obs["observation"]),
@@ -142,26 +143,13 @@ class LeggedLocomotion(EnvBase):
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(-1).cpu().numpy()
         obs = self.core.reset(mask)
-        if mask is not None and self._last_next is not None:
-            # Partial reset: torchrl keeps the other envs' entries, so only the observations are
-            # converted; signals and reward terms of the reset envs are zeroed in place.
-            m = torch.as_tensor(mask).reshape(-1, 1)
-            td = TensorDict(
-                {
-                    "observation": torch.as_tensor(obs["observation"], dtype=torch.float32),
-                    "privileged": torch.as_tensor(obs["privileged"], dtype=torch.float32),
-                    "signals": self._last_next["signals"].apply(
-                        lambda x: x.masked_fill(_expand(m, x), 0)
-                    ),
-                    "reward_terms": self._last_next["reward_terms"].apply(
-                        lambda x: x.masked_fill(m, 0)
-                    ),
-                },
-                [self.core.N],
-            )
-        else:
-            zero_terms = {k: np.zeros(self.core.N) for k in _REWARD_TERMS}
-            td = self._to_td(obs, self._zero_signals(), zero_terms)
+        td = TensorDict(
+            {
+                "observation": torch.from_numpy(obs["observation"].astype(np.float32)),
+                "privileged": torch.from_numpy(obs["privileged"].astype(np.float32)),
+            },
+            [self.core.N],
+        )
         false = torch.zeros(self.core.N, 1, dtype=torch.bool)
         td.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
         return td
@@ -169,12 +157,11 @@ class LeggedLocomotion(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         out = self.core.step(tensordict["action"].detach().cpu().numpy())
         td = self._to_td(out, out["signals"], out["reward_terms"])
-        self._last_next = td
         terminated = torch.as_tensor(out["terminated"]).reshape(-1, 1)
         truncated = torch.as_tensor(out["truncated"]).reshape(-1, 1)
         td.update(
             {
-                "reward": torch.as_tensor(out["reward"], dtype=torch.float32).reshape(-1, 1),
+                "reward": torch.from_numpy(out["reward"].astype(np.float32)).reshape(-1, 1),
                 "terminated": terminated,
                 "truncated": truncated,
                 "done": terminated | truncated,

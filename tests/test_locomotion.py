@@ -173,7 +173,9 @@ def test_same_seed_same_rollout_different_seed_different_commands():
 
     a, b, c = run(1), run(1), run(2)
     torch.testing.assert_close(a["next", "observation"], b["next", "observation"], atol=0, rtol=0)
-    assert not torch.allclose(a["signals", "command"][:, -1], c["signals", "command"][:, -1])
+    assert not torch.allclose(
+        a["next", "signals", "command"][:, -1], c["next", "signals", "command"][:, -1]
+    )
 
 
 def test_nan_in_one_env_resets_that_env_only():
