@@ -1,80 +1,135 @@
-"""A two-minute tour of the CMDP pieces on dm_control's quadruped (random policy).
+"""A few minutes of IPO-TRPO on the legged task: every piece of torchrl_cmdp, end to end.
 
-Builds a torchrl env with a :class:`CostTransform` (3 constraints with physical units),
-collects a batch with torchrl's ``Collector``, estimates per-constraint advantages with
-:class:`MultiCostGAE` and a :class:`MultiHeadCostValue` critic, and prints each constraint's
-measured cost against its limit.
+Go1-class robot, the paper's 3 rewards and 10 env-measured constraints (+ symmetry in the loss),
+a teacher actor (privileged encoder + MLP), a value critic and a multi-head cost critic, K-cost
+GAE, adaptive thresholds and one natural-gradient step with a feasibility line search per
+iteration. It prints each constraint's cost against its limit as training goes. This is a demo
+of the library, not the tuned training recipe (that is ``recipes/ipo_teacher.py``, to come).
 
-    python recipes/cmdp_demo.py --frames 2000
+    python recipes/cmdp_demo.py                  # ≈ 2 min on 2 cores
+    python recipes/cmdp_demo.py --iterations 30
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import time
+from dataclasses import dataclass
 
 os.environ.setdefault("MUJOCO_GL", "disable")  # no display needed
 
 import torch  # noqa: E402
+from torch import nn  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
-from torchrl.envs import DMControlEnv, DoubleToFloat, RewardSum, TransformedEnv  # noqa: E402
+from torchrl.envs import TransformedEnv  # noqa: E402
+from torchrl.modules import MLP, ValueOperator  # noqa: E402
 
-from torchrl_cmdp import AverageConstraint, ConstraintSet, ProbabilisticConstraint  # noqa: E402
-from torchrl_cmdp.modules import MultiHeadCostValue  # noqa: E402
-from torchrl_cmdp.objectives import MultiCostGAE  # noqa: E402
-from torchrl_cmdp.transforms import (  # noqa: E402
-    CostTransform,
-    MaxOver,
-    ThresholdExceedance,
-    VectorNorm,
-)
+import envs  # noqa: E402
+from torchrl_cmdp.modules import MultiHeadCostValue, TeacherActor  # noqa: E402
+from torchrl_cmdp.objectives import IPOLoss, ValueAndCostCriticLoss  # noqa: E402
+from torchrl_cmdp.optim import TrustRegionUpdater  # noqa: E402
+
+
+@dataclass
+class DemoConfig:
+    """Settings of the demo (all overridable on the command line)."""
+
+    robot: str = "go1"
+    """Built-in robot."""
+    num_envs: int = 64
+    """Parallel simulations."""
+    steps_per_iteration: int = 32
+    """Env steps per env and iteration (batch = num_envs × this)."""
+    iterations: int = 15
+    """Policy updates."""
+    gamma: float = 0.99
+    """Discount."""
+    max_kl: float = 0.01
+    """Trust region δ."""
+    critic_epochs: int = 5
+    """Critic regression passes per iteration."""
+    seed: int = 0
+    """Seed of torch and the env."""
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=2000, help="env steps to collect")
-    parser.add_argument("--gamma", type=float, default=0.99, help="discount")
-    args = parser.parse_args()
+    cfg = DemoConfig()
+    for name, value in vars(cfg).items():
+        parser.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
+    cfg = DemoConfig(**vars(parser.parse_args()))
+    torch.manual_seed(cfg.seed)
 
-    constraints = ConstraintSet(
-        [
-            AverageConstraint("torso_speed", 0.5, unit="m/s"),
-            ProbabilisticConstraint("tilted", 0.05),
-            AverageConstraint("imu_peak", 10.0, unit="sensor units"),
-        ]
+    base = envs.LeggedLocomotion(robot=cfg.robot, num_envs=cfg.num_envs, seed=cfg.seed)
+    constraints = envs.paper_constraints(cfg.robot)
+    env = TransformedEnv(base, envs.paper_cost_transform(base))
+    core = base.core
+    actor = TeacherActor(core.obs_dim, core.priv_dim, core.nj, latent_dim=16, init_std=0.3)
+    value = ValueOperator(
+        MLP(
+            in_features=core.obs_dim + core.priv_dim,
+            out_features=1,
+            num_cells=[256, 128],
+            activation_class=nn.ELU,
+        ),
+        in_keys=["observation", "privileged"],
     )
-    terms = [
-        VectorNorm("torso_velocity"),
-        ThresholdExceedance("torso_upright", 0.9, below=True),
-        MaxOver("imu"),
-    ]
-    env = TransformedEnv(DMControlEnv("quadruped", "walk"), DoubleToFloat())
-    env.append_transform(CostTransform(constraints, terms))
-    env.append_transform(RewardSum(in_keys=["reward", "cost"]))
-    obs_keys = ["egocentric_state", "torso_velocity", "torso_upright", "imu"]
-    obs_dim = sum(env.observation_spec[k].shape[-1] for k in obs_keys)
+    cost_value = MultiHeadCostValue(
+        ["observation", "privileged"],
+        len(constraints),
+        in_features=core.obs_dim + core.priv_dim,
+        num_cells=[256, 128],
+    )
+    loss = IPOLoss(
+        actor,
+        constraints,
+        gamma=cfg.gamma,
+        symmetry=envs.symmetry_constraint(core),
+        critic_network=value,
+        cost_critic_network=cost_value,
+    )
+    loss.make_value_estimator(lmbda=0.95)
+    updater = TrustRegionUpdater(loss, max_kl=cfg.max_kl)
+    critic_loss = ValueAndCostCriticLoss(value, cost_value)
+    critic_opt = torch.optim.Adam(list(value.parameters()) + list(cost_value.parameters()), lr=3e-4)
 
-    collector = Collector(env, policy=None, frames_per_batch=args.frames, total_frames=args.frames)
-    batch = next(iter(collector))
-    collector.shutdown()
-
-    critic = MultiHeadCostValue(obs_keys, len(constraints), in_features=obs_dim, num_cells=[64, 64])
-    gae = MultiCostGAE(gamma=args.gamma, lmbda=0.95, value_network=critic, normalization="center")
-    batch = gae(batch.unsqueeze(0))
-
-    cost = batch["next", "cost"].reshape(-1, len(constraints))
-    print(f"collected {cost.shape[0]} steps; cost_advantage {tuple(batch['cost_advantage'].shape)}")
-    print(f"{'constraint':<14}{'kind':<15}{'mean cost':>12}{'limit':>10}  ok")
-    for k, c in enumerate(constraints):
-        mean = cost[:, k].mean().item()
-        print(
-            f"{c.name:<14}{c.kind:<15}{mean:>12.4f}{c.limit:>10.4f}  {'✓' if mean <= c.limit else '✗'}"
-        )
+    frames = cfg.num_envs * cfg.steps_per_iteration
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=frames,
+        total_frames=frames * cfg.iterations,
+        auto_register_policy_transforms=True,
+    )
     print(
-        "discounted limits d = D/(1-γ):",
-        [round(v, 3) for v in constraints.discounted_limits(args.gamma).tolist()],
+        f"{'it':>3} {'reward':>8} {'track.err':>9} {'accepted':>8} "
+        + " ".join(f"{n[:8]:>8}" for n in constraints.names)
     )
-    assert torch.isfinite(batch["cost_advantage"]).all()
+    print(f"{'':>31}" + " ".join(f"{c.limit:>8.3f}" for c in constraints))
+    t0 = time.perf_counter()
+    for it, batch in enumerate(collector):
+        loss.estimate_advantages(batch)
+        info = updater.step(batch)
+        flat = batch.reshape(-1)
+        for _ in range(cfg.critic_epochs):
+            for idx in torch.randperm(flat.numel()).split(512):
+                critic_opt.zero_grad()
+                critic_loss.total(critic_loss(flat[idx])).backward()
+                critic_opt.step()
+        cost = batch["next", "cost"].reshape(-1, len(constraints)).mean(0)
+        reward = batch["next", "reward"].mean().item()
+        err = batch["next", "signals", "tracking_error"].mean().item()
+        print(
+            f"{it:>3} {reward:>8.2f} {err:>9.3f} {info['accepted']:>8.0f} "
+            + " ".join(f"{c:>8.3f}" for c in cost.tolist())
+        )
+    collector.shutdown()
+    dt = time.perf_counter() - t0
+    print(
+        f"{cfg.iterations} iterations, {frames * cfg.iterations} env steps in {dt:.0f} s "
+        f"({frames * cfg.iterations / dt:.0f} steps/s); simulation blow-ups reset: {base.instability_count}"
+    )
 
 
 if __name__ == "__main__":

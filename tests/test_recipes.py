@@ -1,0 +1,32 @@
+"""The README's main job runs end to end (a tiny setting)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_cmdp_demo_runs_end_to_end():
+    out = subprocess.run(
+        [
+            sys.executable,
+            "recipes/cmdp_demo.py",
+            "--iterations",
+            "2",
+            "--num-envs",
+            "8",
+            "--steps-per-iteration",
+            "16",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = [line for line in out.stdout.splitlines() if line.strip()]
+    assert lines[-1].startswith("2 iterations, 256 env steps")
+    # header + limits + one row per iteration with 10 constraint columns
+    rows = [line.split() for line in lines if line.split()[0] in ("0", "1")]
+    assert len(rows) == 2 and all(len(r) == 4 + 10 for r in rows)
