@@ -807,53 +807,12 @@ class RobotSpec:
     # ---- construction from files ---------------------------------------------------------
 
     @classmethod
-    def from_mjcf(
-        cls,
-        path: str | Path,
-        *,
-        name: str | None = None,
-        velocity_limits: PerJoint | None = None,
-        torque_limits: PerJoint | None = None,
-        kp: PerJoint | None = None,
-        kd: PerJoint | None = None,
-        nominal_pose: PerJoint | None = None,
-        joint_ranges: PerJointRange | None = None,
-        joints: Sequence[str] | None = None,
-        foot_bodies: Sequence[str] | None = None,
-        foot_geoms: Sequence[str] | None = None,
-        leg_names: Sequence[str] | None = None,
-        root_body: str | None = None,
-        nominal_base_height: float | None = None,
-        joint_roles: Mapping[str, str] | None = None,
-        semantic_ranges: Mapping[str, SemanticRange] | None = None,
-        reference_mass: float | None = None,
-        strip_world: bool = True,
-        keep_equalities: bool = True,
-    ) -> RobotSpec:
-        """Describe an external MJCF robot; see :func:`envs.robots.external.spec_from_mjcf`."""
+    def from_mjcf(cls, path: str | Path, **kwargs: Any) -> RobotSpec:
+        """Describe an external MJCF robot; the keyword arguments (limits from config, gains,
+        feet, nominal pose, ...) are those of :func:`envs.robots.external.spec_from_mjcf`."""
         from envs.robots.external import spec_from_mjcf
 
-        return spec_from_mjcf(
-            path,
-            name=name,
-            velocity_limits=velocity_limits,
-            torque_limits=torque_limits,
-            kp=kp,
-            kd=kd,
-            nominal_pose=nominal_pose,
-            joint_ranges=joint_ranges,
-            joints=joints,
-            foot_bodies=foot_bodies,
-            foot_geoms=foot_geoms,
-            leg_names=leg_names,
-            root_body=root_body,
-            nominal_base_height=nominal_base_height,
-            joint_roles=joint_roles,
-            semantic_ranges=semantic_ranges,
-            reference_mass=reference_mass,
-            strip_world=strip_world,
-            keep_equalities=keep_equalities,
-        )
+        return spec_from_mjcf(path, **kwargs)
 
     def to_mjspec(self, **kwargs: Any) -> mujoco.MjSpec:
         """Shortcut for :func:`envs.robots.build_mjcf` (``kwargs`` are passed through)."""

@@ -38,6 +38,13 @@ def _policy_params(loss_module) -> list[Tensor]:
 
 
 class _TrustRegionBase:
+    def _begin(self, tensordict: TensorDictBase):
+        """Flat batch with π_i's quantities stored, the policy parameters, and the loss at θ_i."""
+        td = tensordict.reshape(-1)
+        self.loss_module.begin_update(td)
+        params = _policy_params(self.loss_module)
+        return td, params, self.loss_module(td)
+
     def __init__(
         self,
         loss_module,
@@ -121,11 +128,7 @@ class TrustRegionUpdater(_TrustRegionBase):
     """
 
     def step(self, tensordict: TensorDictBase) -> dict[str, float]:
-        loss = self.loss_module
-        td = tensordict.reshape(-1)
-        loss.begin_update(td)
-        params = _policy_params(loss)
-        out = loss(td)
+        td, params, out = self._begin(tensordict)
         objective = _objective(out)
         g = flat_grad(objective, params)
         fvp = self._fvp(td, params)
@@ -172,10 +175,7 @@ class CPOUpdater(_TrustRegionBase):
 
     def step(self, tensordict: TensorDictBase) -> dict[str, float]:
         loss = self.loss_module
-        td = tensordict.reshape(-1)
-        loss.begin_update(td)
-        params = _policy_params(loss)
-        out = loss(td)
+        td, params, out = self._begin(tensordict)
         K = loss.num_constraints
         g = flat_grad(out["loss_objective"], params, retain_graph=K > 0)  # = −∇ reward surrogate
         B = (
