@@ -247,3 +247,17 @@ def test_gravity_in_body_matches_mujoco_rotation():
         R = np.zeros(9)
         mujoco.mju_quat2Mat(R, qi)
         np.testing.assert_allclose(g, R.reshape(3, 3).T @ np.array([0.0, 0.0, -1.0]), atol=1e-12)
+
+
+def test_mujoco_warning_reset_is_detected_and_contained():
+    # A finite but absurd velocity: MuJoCo's own check (bad QVEL/QACC warning) resets that data
+    # inside rollout; the env sees the clock not advancing and resets env 1 alone.
+    core = _core(num_envs=3)
+    core.reset()
+    core.step(np.zeros((3, core.nj)))
+    core.state[1, 1 + core.model.nq + 6] = 1e12  # first joint velocity of env 1
+    out = core.step(np.zeros((3, core.nj)))
+    assert out["instability"].tolist() == [False, True, False]
+    assert core.instability_count == 1
+    assert np.isfinite(out["observation"]).all() and np.isfinite(out["reward"]).all()
+    assert np.abs(out["signals"]["joint_vel"][1]).max() < 1e3
