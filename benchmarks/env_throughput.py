@@ -116,16 +116,21 @@ def main() -> None:
         "--threads", type=int, default=2, help="mujoco.rollout threads (and torch threads)"
     )
     args = p.parse_args()
-    torch.set_num_threads(args.threads)
     rows = []
-    configs = [(n, s) for s in SOLVERS for n in (64, 256)]
-    for n, solver in tqdm(configs, desc="configs"):
+    # torch intra-op threads: 1 is what a collector worker uses (the env's torch work is tiny);
+    # 2 shows what OpenMP threads competing with rollout's threads cost in a single process.
+    default = next(iter(SOLVERS))
+    configs = [(n, s, 1) for s in SOLVERS for n in (64, 256)] + [(n, default, 2) for n in (64, 256)]
+    for n, solver, torch_threads in tqdm(configs, desc="configs"):
+        torch.set_num_threads(torch_threads)
         cfg = LocomotionConfig(num_envs=n, nthread=args.threads, solver=SOLVERS[solver])
         res = time_env_and_replay(cfg, args.steps, args.rounds)
-        rows.append({"terrain": "flat", "solver": solver, "N": n, **res})
+        rows.append(
+            {"terrain": "flat", "solver": solver, "N": n, "torch_threads": torch_threads, **res}
+        )
     write_csv(rows, "env_throughput")
     fig, ax = subplots(figsize=(8, 4))
-    labels = [f"{r['solver'].split(',')[0]}\nN={r['N']}" for r in rows]  # noqa: E501
+    labels = [f"{r['solver'].split(',')[0]}\nN={r['N']}, t={r['torch_threads']}" for r in rows]
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [r["raw_rollout_steps_per_s"] for r in rows], 0.4, label="raw mujoco.rollout")
     ax.bar(x + 0.2, [r["env_steps_per_s"] for r in rows], 0.4, label="LeggedLocomotion + costs")
@@ -134,10 +139,11 @@ def main() -> None:
     ax.set_title("Go1-class, flat, decimation 4 (50 Hz policy)")
     ax.legend()
     save_plot(fig, "env_throughput")
-    default = [r for r in rows if r["solver"].endswith("(default)")]
     notes = "\n".join(
-        f"- N = {r['N']}: env / raw = {r['env_over_raw']:.2f} (goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}"
-        for r in default
+        f"- N = {r['N']}, torch threads {r['torch_threads']}: env / raw = {r['env_over_raw']:.2f} "
+        f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}"
+        for r in rows
+        if r["solver"] == default
     )
     write_markdown(rows, "env_throughput", "Legged env throughput vs raw MuJoCo", notes)
     print(notes)
