@@ -70,7 +70,7 @@ class LocomotionCore:
         mj_spec = build_mjcf(self.spec, timestep=config.sim_dt, **config.solver)
         self._contact_geoms = _contact_sensor_geoms(mj_spec, set(self.spec.foot_geom_names))
         self.model = mj_spec.compile()
-        floor = self.model.geom(FLOOR_GEOM).id
+        self._floor = floor = self.model.geom(FLOOR_GEOM).id
         # Contacts take the higher-priority geom's friction: the ground decides (friction is
         # "terrain friction" in the privileged state and for randomisation).
         self.model.geom_priority[floor] = int(self.model.geom_priority.max()) + 1
@@ -162,6 +162,7 @@ class LocomotionCore:
         self.swing_max = np.zeros((N, self.nl))
         self.clearance = np.zeros((N, self.nl))
         self.instability_count = 0
+        self._last_obs: dict[str, np.ndarray] | None = None
         self.obs_dim, self.priv_dim = self._dims()
         # rollout's output buffers, reused every step (no per-step allocation)
         self._out_state = np.zeros((N, config.decimation, self.nstate))
@@ -219,7 +220,13 @@ class LocomotionCore:
             self.swing_max[idx] = 0.0
             self.clearance[idx] = 0.0
             self.sensordata[idx] = self._sense(idx)
-        return self._observe()
+        if mask is None or self._last_obs is None:
+            self._last_obs = self._observe()
+        elif idx.size:
+            fresh = self._observe(rows=idx)
+            for key, value in fresh.items():
+                self._last_obs[key][idx] = value
+        return self._last_obs
 
     def _sample_commands(self, idx: np.ndarray) -> None:
         c = self.cfg
@@ -300,6 +307,7 @@ class LocomotionCore:
             for key in ("observation", "privileged"):
                 out[key][instab] = fresh[key][instab]
         out["signals"]["instability"] = instab[:, None]
+        self._last_obs = {"observation": out["observation"], "privileged": out["privileged"]}
         return out
 
     def _task_step(self, q_des, a, states, sens) -> dict:
@@ -404,6 +412,7 @@ class LocomotionCore:
             "tracking_error": (err_xy + err_wz)[:, None],
         }
         obs = self._observe(
+            None,
             gravity_b,
             ang_vel_b,
             q,
@@ -427,6 +436,7 @@ class LocomotionCore:
     # ------------------------------------------------------------------ observations
     def _observe(
         self,
+        rows: np.ndarray | None = None,
         gravity_b=None,
         ang_vel_b=None,
         q=None,
@@ -438,43 +448,48 @@ class LocomotionCore:
         foot_impulse=None,
         foot_pos=None,
     ) -> dict[str, np.ndarray]:
-        cfg, N, st, s = self.cfg, self.N, self.state, self.sensordata
+        """o_t and p_t. After a step the measured quantities are passed in; at a reset they are
+        read from the stored states of ``rows`` only (the other envs keep their observation)."""
+        cfg = self.cfg
+        r = slice(None) if rows is None else rows
+        n = self.N if rows is None else len(rows)
         if q is None:  # from the stored state (reset)
+            st, s = self.state[r], self.sensordata[r]
             q = st[:, 1 + self._qpos_adr]
             dq = st[:, 1 + self.model.nq + self._qvel_adr]
             gravity_b = gravity_in_body(s[:, self._s_quat])
             ang_vel_b, lin_vel_b = s[:, self._s_gyro], s[:, self._s_linvel]
-            phase = 2 * np.pi * cfg.gait_frequency * self.episode_time[:, None] + self.phase_offsets
+            phase = 2 * np.pi * cfg.gait_frequency * self.episode_time[r, None] + self.phase_offsets
             base_height = s[:, self._s_pos][:, 2]
-            body_contact = np.zeros((N, len(self.contact_bodies)), dtype=bool)
-            foot_impulse = np.zeros((N, self.nl))
+            body_contact = np.zeros((n, len(self.contact_bodies)), dtype=bool)
+            foot_impulse = np.zeros((n, self.nl))
             foot_pos = s[:, self._s_fpos]
-        hist = self.err_hist[:, self._history_steps()].reshape(N, -1)
+        hist = self.err_hist[r][:, self._history_steps()].reshape(n, -1)
         observation = np.concatenate(
             [
-                self.command,
+                self.command[r],
                 gravity_b,
                 ang_vel_b,
                 q - self.q_nominal,
                 dq,
                 hist,
-                self.action_hist.reshape(N, -1),
+                self.action_hist[r].reshape(n, -1),
                 np.cos(phase),
                 np.sin(phase),
             ],
             -1,
         )
-        scan_xy = foot_pos[:, :, None, :2] + self._scan_offsets  # [N, L, P, 2]
-        scan = (foot_pos[:, :, None, 2] - self.terrain_height(scan_xy)).reshape(N, -1)
+        scan_xy = foot_pos[:, :, None, :2] + self._scan_offsets  # [n, L, P, 2]
+        scan = (foot_pos[:, :, None, 2] - self.terrain_height(scan_xy)).reshape(n, -1)
         privileged = np.concatenate(
             [
-                np.full((N, 1), self.model.geom_friction[self.model.geom(FLOOR_GEOM).id, 0]),
+                np.full((n, 1), self.model.geom_friction[self._floor, 0]),
                 base_height[:, None],
                 lin_vel_b,
                 body_contact.astype(np.float64),
                 foot_impulse,
-                self.air_time,
-                self.clearance,
+                self.air_time[r],
+                self.clearance[r],
                 scan,
             ],
             -1,
