@@ -187,10 +187,10 @@ def mirror_functions(
     body_perm = torch.as_tensor(_partners(core.contact_bodies, allow_self=True))
 
     def joints(x):  # [..., nj]
-        return x[..., perm_t] * sign_t
+        return x[..., perm_t.to(x.device)] * sign_t.to(x)
 
     def per_leg(x, width=1):  # [..., nl*width]
-        return x.reshape(*x.shape[:-1], nl, width)[..., legs_t, :].reshape(x.shape)
+        return x.reshape(*x.shape[:-1], nl, width)[..., legs_t.to(x.device), :].reshape(x.shape)
 
     def mirror_action(a: torch.Tensor) -> torch.Tensor:
         return joints(a)
@@ -204,7 +204,7 @@ def mirror_functions(
             i += n
             return out
 
-        parts += [take(3) * vec_flip["cmd"], take(3) * vec_flip["grav"], take(3) * vec_flip["ang"]]
+        parts += [take(3) * vec_flip[k].to(o) for k in ("cmd", "grav", "ang")]
         parts += [joints(take(nj)), joints(take(nj))]
         for _ in range(n_hist):
             parts += [joints(take(nj)), joints(take(nj))]
@@ -222,12 +222,12 @@ def mirror_functions(
             return out
 
         fric, height = take(1), take(1)
-        lin = take(3) * torch.tensor([1.0, -1.0, 1.0])
-        bodies = take(n_bodies)[..., body_perm]
+        lin = take(3) * vec_flip["grav"].to(p)  # (1, −1, 1): only v_y flips
+        bodies = take(n_bodies)[..., body_perm.to(p.device)]
         impulse, air, clear = per_leg(take(nl)), per_leg(take(nl)), per_leg(take(nl))
-        scan = take(nl * P).reshape(*p.shape[:-1], nl, P)[..., legs_t, :]
+        scan = take(nl * P).reshape(*p.shape[:-1], nl, P)[..., legs_t.to(p.device), :]
         # the scan circle is mirrored too: point angle θ → −θ
-        idx = (-torch.arange(P)) % P
+        idx = (-torch.arange(P, device=p.device)) % P
         scan = scan[..., idx].reshape(*p.shape[:-1], nl * P)
         return torch.cat([fric, height, lin, bodies, impulse, air, clear, scan], -1)
 

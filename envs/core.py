@@ -112,6 +112,10 @@ class LocomotionCore:
         self._qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in self.spec.joint_names])
         self._qvel_adr = np.array([m.jnt_dofadr[m.joint(j).id] for j in self.spec.joint_names])
         self._act_order = np.array([m.actuator(a).id for a in self.spec.actuator_names])
+        ctrl_range = m.actuator_ctrlrange[self._act_order]
+        limited = m.actuator_ctrllimited[self._act_order].astype(bool)
+        self._ctrl_low = np.where(limited, ctrl_range[:, 0], -np.inf)
+        self._ctrl_high = np.where(limited, ctrl_range[:, 1], np.inf)
         s = sensor_slices(m)
         self._s_quat, self._s_gyro, self._s_linvel, self._s_pos = (
             s["trunk_quat"],
@@ -163,6 +167,7 @@ class LocomotionCore:
         self.clearance = np.zeros((N, self.nl))
         self.instability_count = 0
         self._last_obs: dict[str, np.ndarray] | None = None
+        self._last_step: dict | None = None  # reward and signals of the last step
         self.obs_dim, self.priv_dim = self._dims()
         # rollout's output buffers, reused every step (no per-step allocation)
         self._out_state = np.zeros((N, config.decimation, self.nstate))
@@ -266,6 +271,7 @@ class LocomotionCore:
         t_prev = self.state[:, 0].copy()
         bad_before = ~np.isfinite(self.state).all(1)
         self.state[bad_before] = self._home_state  # never feed NaN to the simulator
+        start_state = self.state.copy()  # the PD law of substep 0 acts on this state
         states, sens = self._rollout.rollout(
             self.model,
             self._datas,
@@ -290,19 +296,32 @@ class LocomotionCore:
         self.state = np.where(instab[:, None], self._home_state, new_state)
         self.sensordata = sens[:, -1].copy()
 
-        out = self._task_step(q_des, a, states, sens)
+        out = self._task_step(q_des, a, start_state, states, sens)
         out["instability"] = instab
-        out["reward"] = np.where(instab, 0.0, out["reward"])
-        for k in ("tracking", "torque", "smoothness"):
-            out["reward_terms"][k] = np.where(instab, 0.0, out["reward_terms"][k])
         out["terminated"] = out["terminated"] & ~instab
         out["truncated"] = out["truncated"] | instab
         self.instability_count += int(instab.sum())
-        if instab.any():  # blown-up envs restart now; their signals are the fresh state's
+        if instab.any() and self._last_step is not None:
+            # A blown-up transition measures nothing: it repeats the env's previous reward and
+            # signals (no bonus, no made-up violation), is truncated, and the env restarts.
+            prev = self._last_step
+            out["reward"] = np.where(instab, prev["reward"], out["reward"])
+            for k, v in out["reward_terms"].items():
+                out["reward_terms"][k] = np.where(instab, prev["reward_terms"][k], v)
             out["signals"] = {
-                k: np.where(_bcast(instab, v), 0, v).astype(v.dtype)
+                k: np.where(_bcast(instab, v), prev["signals"][k], v).astype(v.dtype)
                 for k, v in out["signals"].items()
             }
+        elif instab.any():  # no previous step: neutral zeros
+            out["reward"] = np.where(instab, 0.0, out["reward"])
+            for k, v in out["reward_terms"].items():
+                out["reward_terms"][k] = np.where(instab, 0.0, v)
+        self._last_step = {
+            "reward": out["reward"],
+            "reward_terms": dict(out["reward_terms"]),
+            "signals": dict(out["signals"]),
+        }
+        if instab.any():
             fresh = self.reset(instab)
             for key in ("observation", "privileged"):
                 out[key][instab] = fresh[key][instab]
@@ -310,14 +329,18 @@ class LocomotionCore:
         self._last_obs = {"observation": out["observation"], "privileged": out["privileged"]}
         return out
 
-    def _task_step(self, q_des, a, states, sens) -> dict:
+    def _task_step(self, q_des, a, start_state, states, sens) -> dict:
         cfg = self.cfg
         dt = cfg.policy_dt
-        nq1 = 1
-        qpos_sub = states[:, :, nq1 : nq1 + self.model.nq]
-        qvel_sub = states[:, :, nq1 + self.model.nq : nq1 + self.model.nq + self.model.nv]
-        q_sub, dq_sub = qpos_sub[..., self._qpos_adr], qvel_sub[..., self._qvel_adr]
-        tau_demand = self.kp * (q_des[:, None] - q_sub) - self.kd * dq_sub  # [N, dec, nj]
+        nq = self.model.nq
+        q_sub = states[:, :, 1 + self._qpos_adr]  # after each substep
+        dq_sub = states[:, :, 1 + nq + self._qvel_adr]
+        # The PD law of substep k acts on the state *before* it, on the target MuJoCo clamps to
+        # the actuator's ctrlrange: that is the torque the robot actually gets.
+        q_pre = np.concatenate([start_state[:, None, 1 + self._qpos_adr], q_sub[:, :-1]], 1)
+        dq_pre = np.concatenate([start_state[:, None, 1 + nq + self._qvel_adr], dq_sub[:, :-1]], 1)
+        target = np.clip(q_des, self._ctrl_low, self._ctrl_high)
+        tau_demand = self.kp * (target[:, None] - q_pre) - self.kd * dq_pre  # [N, dec, nj]
         tau = np.clip(tau_demand, -self.torque_limits, self.torque_limits)
         q, dq = q_sub[:, -1], dq_sub[:, -1]
         s = sens[:, -1]
@@ -334,11 +357,6 @@ class LocomotionCore:
         self.step_count += 1
         phase = 2 * np.pi * cfg.gait_frequency * self.episode_time[:, None] + self.phase_offsets
         desired_contact = np.sin(phase) >= 0  # swing iff sin Φ < 0
-        resample = self.episode_time >= self.next_resample - 1e-9
-        if resample.any():
-            idx = np.flatnonzero(resample)
-            self._sample_commands(idx)
-            self.next_resample[idx] += cfg.command_resample_s
 
         # --- contacts and feet
         foot_contact = touch_sub[:, -1] > 0
@@ -353,13 +371,11 @@ class LocomotionCore:
         foot_impulse = touch_sub.sum(1) * cfg.sim_dt
         self.air_time = np.where(foot_contact, 0.0, self.air_time + dt)
         swing = ~desired_contact
-        self.swing_max = np.where(swing, np.maximum(self.swing_max, foot_height), 0.0)
-        # clearance: the swing-peak height, recorded when the phase passes the swing's middle
+        # clearance: a swing's peak foot height, recorded when that swing ends (swing → stance)
         prev_phase = phase - 2 * np.pi * cfg.gait_frequency * dt
-        peak = np.floor((prev_phase - 1.5 * np.pi) / (2 * np.pi)) != np.floor(
-            (phase - 1.5 * np.pi) / (2 * np.pi)
-        )
-        self.clearance = np.where(peak, self.swing_max, self.clearance)
+        swing_ended = (np.sin(prev_phase) < 0) & ~swing
+        self.clearance = np.where(swing_ended, self.swing_max, self.clearance)
+        self.swing_max = np.where(swing, np.maximum(self.swing_max, foot_height), 0.0)
         body_contact = (contact_sub.any(1) @ self._geom_to_body) > 0
 
         # --- rewards
@@ -411,6 +427,12 @@ class LocomotionCore:
             "base_ang_vel": ang_vel_b,
             "tracking_error": (err_xy + err_wz)[:, None],
         }
+        # New commands take effect from the next observation on (r_t used the command in o_t).
+        resample = self.episode_time >= self.next_resample - 1e-9
+        if resample.any():
+            idx = np.flatnonzero(resample)
+            self._sample_commands(idx)
+            self.next_resample[idx] += cfg.command_resample_s
         obs = self._observe(
             None,
             gravity_b,

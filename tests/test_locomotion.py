@@ -261,3 +261,53 @@ def test_mujoco_warning_reset_is_detected_and_contained():
     assert core.instability_count == 1
     assert np.isfinite(out["observation"]).all() and np.isfinite(out["reward"]).all()
     assert np.abs(out["signals"]["joint_vel"][1]).max() < 1e3
+
+
+def test_torque_reward_uses_the_torque_mujoco_applies():
+    # Targets far outside the joint range: MuJoCo clamps ctrl to ctrlrange before the PD law.
+    import mujoco
+
+    core = _core(init_noise=0.0, num_envs=1)
+    core.reset()
+    for _ in range(5):
+        core.step(np.zeros((1, core.nj)))
+    a = np.full((1, core.nj), 3.0)  # q_des = q_nominal + 1.2 rad on every joint
+    start = core.state[0].copy()
+    out = core.step(a)
+    m, d = core.model, mujoco.MjData(core.model)
+    mujoco.mj_setState(m, d, start, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    d.ctrl[core._act_order] = core.q_nominal + core.cfg.action_scale * a[0]
+    forces = []
+    for _ in range(core.cfg.decimation):
+        mujoco.mj_step(m, d)
+        forces.append(d.actuator_force[core._act_order].copy())
+    reference = -core.k_torque * (np.square(forces).sum(-1)).mean()
+    assert out["reward_terms"]["torque"][0] == pytest.approx(reference, rel=1e-6)
+
+
+def test_commands_resampled_after_the_reward_that_used_them():
+    core = _core(num_envs=2, command_resample_s=0.02)  # a new command every policy step
+    obs = core.reset()["observation"].copy()
+    for _ in range(5):
+        out = core.step(np.zeros((2, core.nj)))
+        # r_t and its signals use the command the policy saw in o_t (first 3 entries)
+        np.testing.assert_allclose(out["signals"]["command"], obs[:, :3])
+        err = ((obs[:, :2] - out["signals"]["base_lin_vel"][:, :2]) ** 2).sum(1) + (
+            obs[:, 2] - out["signals"]["base_ang_vel"][:, 2]
+        ) ** 2
+        np.testing.assert_allclose(out["signals"]["tracking_error"][:, 0], err)
+        assert not np.allclose(out["observation"][:, :3], obs[:, :3])  # o_{t+1} has the new one
+        obs = out["observation"].copy()
+
+
+def test_blown_up_transition_repeats_the_previous_measurements():
+    core = _core(num_envs=2)
+    core.reset()
+    prev = core.step(np.zeros((2, core.nj)))
+    core.state[1, 5] = np.nan
+    out = core.step(np.zeros((2, core.nj)))
+    assert out["instability"].tolist() == [False, True]
+    assert out["reward"][1] == prev["reward"][1]
+    for k, v in out["signals"].items():
+        if k != "instability":
+            np.testing.assert_array_equal(v[1], prev["signals"][k][1])

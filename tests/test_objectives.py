@@ -291,3 +291,19 @@ def test_set_keys_routes_inputs_and_value_estimators_write_both_advantages(actor
     torch.testing.assert_close(
         seq["cost_advantage"].mean((0, 1)), torch.zeros(2, dtype=torch.float64), atol=1e-9, rtol=0
     )
+
+
+def test_critic_loss_finite_on_a_single_row_and_set_keys_keeps_estimator_settings(actor):
+    critic = MultiHeadCostValue(["observation"], 2, in_features=3, num_cells=[8])
+    td = TensorDict({"observation": torch.randn(1, 3), "cost_value_target": torch.randn(1, 2)}, [1])
+    out = ValueAndCostCriticLoss(None, critic)(td)
+    assert torch.isfinite(out["loss_cost_value"])
+    loss = IPOLoss(actor, CS, gamma=GAMMA)
+    loss.make_value_estimator(lmbda=0.97, cost_normalization="none")
+    loss.set_keys(sample_log_prob="old_log_prob")
+    assert float(loss._value_estimator.lmbda) == pytest.approx(0.97)
+    assert loss._cost_value_estimator.normalization == "none"
+    from torchrl.objectives.utils import ValueEstimators
+
+    with pytest.raises(ValueError, match="only GAE"):
+        loss.make_value_estimator(ValueEstimators.TD0)

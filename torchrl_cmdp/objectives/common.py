@@ -138,11 +138,19 @@ class ConstrainedPolicyLoss(LossModule):
         """GAE for the reward (torchrl) and :class:`MultiCostGAE` for the K costs.
 
         ``cost_normalization="center"`` zero-means each cost advantage (the paper); the reward
-        advantage is standardised by the loss.
+        advantage is standardised by the loss. Only GAE is supported (``value_type`` GAE/None).
+        The arguments are remembered: ``set_keys`` rebuilds the estimators with them.
         """
+        if value_type not in (None, ValueEstimators.GAE):
+            raise ValueError(f"{type(self).__name__}: only GAE value estimation is supported, got {value_type}.")
+        self._estimator_args = {"gamma": gamma, "lmbda": lmbda, "cost_normalization": cost_normalization, **kwargs}
         gamma = self.gamma if gamma is None else gamma
         self._value_estimator = GAE(
-            gamma=gamma, lmbda=lmbda, value_network=self.critic_network, average_gae=False, **kwargs
+            gamma=gamma,
+            lmbda=lmbda,
+            value_network=self.critic_network,
+            average_gae=False,
+            **kwargs,
         )
         self._value_estimator.set_keys(
             advantage=self.tensor_keys.advantage,
@@ -181,8 +189,9 @@ class ConstrainedPolicyLoss(LossModule):
         return tensordict
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
+        # set_keys changed a key: rebuild the estimators with the same hyper-parameters.
         if getattr(self, "_value_estimator", None) is not None:
-            self.make_value_estimator()
+            self.make_value_estimator(**getattr(self, "_estimator_args", {}))
 
     # ---------------------------------------------------------------- batch quantities
     def _get(self, td: TensorDictBase, key: NestedKey, what: str) -> Tensor:
