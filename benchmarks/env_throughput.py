@@ -85,6 +85,7 @@ def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[
         env_rates.append(env_rate)
         raw_rates.append(raw_rate)
         ratios.append(env_rate / raw_rate)
+    floor_rate = _torchrl_floor(env, steps, td)
     data = mujoco.MjData(m)
     sub = recorded[: max(2, steps // 6)]
     t = time.perf_counter()
@@ -103,7 +104,42 @@ def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[
         "env_over_raw": med(ratios),
         "ratio_min": min(ratios),
         "ratio_max": max(ratios),
+        "torchrl_floor_ms_per_step": 1e3 * cfg.num_envs / floor_rate,
+        # the best env / raw any env behind EnvBase + CostTransform could reach here
+        "max_ratio_given_floor": (1 / med(raw_rates)) / (1 / med(raw_rates) + 1 / floor_rate),
     }
+
+
+def _torchrl_floor(env, steps: int, td) -> float:
+    """Steps/s of TorchRL's own machinery (TransformedEnv, partial resets, the cost transform,
+    ``rand_action``) with the env's physics *and* numpy task replaced by replays of outputs the
+    env produced: the per-step cost that no env implementation behind this stack can avoid."""
+    base = env.base_env
+    step_fn, reset_fn = base._step, base._reset
+    steps_out, resets_out = [], []
+
+    def rec_step(t):
+        out = step_fn(t)
+        steps_out.append(out.clone())
+        return out
+
+    def rec_reset(t=None, **kw):
+        out = reset_fn(t, **kw)
+        resets_out.append(out.clone())
+        return out
+
+    base._step, base._reset = rec_step, rec_reset
+    for _ in range(steps):
+        _, td = env.step_and_maybe_reset(env.rand_action(td))
+    it_s, it_r = iter(steps_out), iter(resets_out)
+    base._step = lambda t: next(it_s)
+    base._reset = lambda t=None, **kw: next(it_r)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, td = env.step_and_maybe_reset(env.rand_action(td))
+    rate = base.batch_size[0] * steps / (time.perf_counter() - t0)
+    base._step, base._reset = step_fn, reset_fn
+    return rate
 
 
 def main() -> None:
@@ -141,7 +177,8 @@ def main() -> None:
     save_plot(fig, "env_throughput")
     notes = "\n".join(
         f"- N = {r['N']}, torch threads {r['torch_threads']}: env / raw = {r['env_over_raw']:.2f} "
-        f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}"
+        f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}; TorchRL + cost-transform floor "
+        f"{r['torchrl_floor_ms_per_step']:.2f} ms/step, so at most {r['max_ratio_given_floor']:.2f} is reachable"
         for r in rows
         if r["solver"] == default
     )
