@@ -285,15 +285,16 @@ class LocomotionCore:
         # MuJoCo resets a data on a bad-QACC warning; that shows as a clock that did not advance.
         instab = (
             bad_before
-            | ~np.isfinite(states).all((1, 2))
-            | ~np.isfinite(sens).all((1, 2))
+            # a sum is non-finite iff some entry is (inf − inf = nan): one pass, no bool arrays
+            | ~np.isfinite(states.sum((1, 2)) + sens.sum((1, 2)))
             | (np.abs(qvel) > cfg.max_joint_velocity).any(1)
-            | ~np.isclose(new_state[:, 0], t_prev + cfg.decimation * cfg.sim_dt, atol=1e-6)
+            | (np.abs(new_state[:, 0] - (t_prev + cfg.decimation * cfg.sim_dt)) > 1e-6)
         )
         if instab.any():
             states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
             sens = np.nan_to_num(sens, nan=0.0, posinf=0.0, neginf=0.0)
-        self.state = np.where(instab[:, None], self._home_state, new_state)
+        self.state = new_state.copy()  # the rollout buffer is reused next step
+        self.state[instab] = self._home_state
         self.sensordata = sens[:, -1].copy()
 
         out = self._task_step(q_des, a, start_state, states, sens)
