@@ -71,6 +71,13 @@ class LocomotionConfig:
     """c_com: allowed base tilt (rad)."""
     ground_friction: float = 1.0
     """Floor friction (privileged information; randomised by the DR issue)."""
+    terrain: str = "flat"
+    """``"flat"`` (a plane), one of ``envs.terrain.TERRAINS`` (every env gets its own tile of that
+    type), or ``"mixed"`` (tile types cycle over all five)."""
+    terrain_stage: int = 0
+    """Difficulty stage of the generated tiles (0 = flat, up to ``terrain_n_stages − 1``)."""
+    terrain_n_stages: int = 10
+    """Number of stages each terrain parameter range is split into."""
     height_scan_radius: float = 0.08
     """Radius of the height-scan circle around each foot (m)."""
     height_scan_points: int = 8
@@ -133,6 +140,18 @@ class LocomotionConfig:
             raise bad("tracking_kernel", f"must be 'l2' or 'exp', got {self.tracking_kernel!r}")
         if self.nthread < 1:
             raise bad("nthread", f"must be ≥ 1, got {self.nthread}")
+        from envs.terrain import TERRAINS
+
+        if self.terrain not in ("flat", "mixed", *TERRAINS):
+            raise bad(
+                "terrain",
+                f"must be 'flat', 'mixed' or one of {sorted(TERRAINS)}, got {self.terrain!r}",
+            )
+        if not 0 <= self.terrain_stage < self.terrain_n_stages:
+            raise bad(
+                "terrain_stage",
+                f"must lie in [0, {self.terrain_n_stages - 1}], got {self.terrain_stage}",
+            )
         if self.height_scan_points < 1:
             raise bad("height_scan_points", f"must be ≥ 1, got {self.height_scan_points}")
         return self

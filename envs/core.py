@@ -27,6 +27,7 @@ from envs.robots import (
     home_qpos,
     sensor_slices,
 )
+from envs.terrain import TERRAINS, HeightField, add_hfield, generate, grid_shape, tile_maps
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -67,7 +68,15 @@ class LocomotionCore:
     def __init__(self, config: LocomotionConfig) -> None:
         self.cfg = config.validate()
         self.spec = get_robot(config.robot)
-        mj_spec = build_mjcf(self.spec, timestep=config.sim_dt, **config.solver)
+        self.terrain, self._spawn_xy = self._make_terrain(config)
+        mj_spec = build_mjcf(
+            self.spec, timestep=config.sim_dt, floor=self.terrain is None, **config.solver
+        )
+        if self.terrain is not None:
+            # the height field takes the floor's name: friction, contact sensors and the
+            # privileged state treat it as the ground
+            add_hfield(mj_spec, self.terrain, name=FLOOR_GEOM, friction=config.ground_friction)
+            mj_spec.worldbody.add_light(pos=[0, 0, 5], dir=[0, 0, -1])
         self._contact_geoms = _contact_sensor_geoms(mj_spec, set(self.spec.foot_geom_names))
         self.model = mj_spec.compile()
         self._floor = floor = self.model.geom(FLOOR_GEOM).id
@@ -192,10 +201,35 @@ class LocomotionCore:
         )
         return obs, priv
 
-    # ------------------------------------------------------------------ terrain (flat)
+    # ------------------------------------------------------------------ terrain
+    @staticmethod
+    def _make_terrain(config: LocomotionConfig) -> tuple[HeightField | None, np.ndarray | None]:
+        """One generated tile per env (``None`` for the flat plane) and each env's spawn xy."""
+        if config.terrain == "flat":
+            return None, None
+        rng = np.random.default_rng(config.seed + 7919)  # terrain has its own stream
+        types = sorted(TERRAINS) if config.terrain == "mixed" else [config.terrain]
+        res = 0.05
+        shape = grid_shape((8.0, 8.0), res)
+        maps = [
+            generate(
+                types[k % len(types)],
+                config.terrain_stage,
+                config.terrain_n_stages,
+                shape=shape,
+                resolution=res,
+                rng=rng,
+            )
+            for k in range(config.num_envs)
+        ]
+        tiles = tile_maps(maps, res)
+        return tiles.field, np.asarray(tiles.centers, dtype=np.float64)
+
     def terrain_height(self, xy: np.ndarray) -> np.ndarray:
-        """Terrain height at world ``xy`` points ``[..., 2]`` (flat ground until the terrain issue)."""
-        return np.zeros(xy.shape[:-1])
+        """Terrain height at world ``xy`` points ``[..., 2]`` (MuJoCo's own surface)."""
+        if self.terrain is None:
+            return np.zeros(xy.shape[:-1])
+        return self.terrain.height(xy)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -207,6 +241,10 @@ class LocomotionCore:
             q = self.q_nominal + self.rng.uniform(-1, 1, (n, self.nj)) * self.cfg.init_noise
             q = np.clip(q, *np.asarray(self.spec.joint_ranges, float).T)
             st[:, self._qpos0 + self._qpos_adr] = q
+            if self.terrain is not None:  # each env starts at its tile's centre, on the ground
+                xy = self._spawn_xy[idx]
+                st[:, self._qpos0 : self._qpos0 + 2] = xy
+                st[:, self._qpos0 + 2] += self.terrain_height(xy) + 0.01
             yaw = self.rng.uniform(-np.pi, np.pi, n)
             st[:, self._qpos0 + 3] = np.cos(yaw / 2)
             st[:, self._qpos0 + 4 : self._qpos0 + 7] = np.stack(
