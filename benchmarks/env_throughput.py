@@ -156,23 +156,48 @@ def main() -> None:
     # torch intra-op threads: 1 is what a collector worker uses (the env's torch work is tiny);
     # 2 shows what OpenMP threads competing with rollout's threads cost in a single process.
     default = next(iter(SOLVERS))
-    configs = [(n, s, 1) for s in SOLVERS for n in (64, 256)] + [(n, default, 2) for n in (64, 256)]
-    for n, solver, torch_threads in tqdm(configs, desc="configs"):
+    # rough rows: every env on its own tile, the five types mixed, at the last stage (no domain
+    # randomisation yet)
+    configs = (
+        [(n, s, 1, "flat") for s in SOLVERS for n in (64, 256)]
+        + [(n, default, 2, "flat") for n in (64, 256)]
+        + [(n, default, 1, "mixed") for n in (64, 256)]
+    )
+    for n, solver, torch_threads, terrain in tqdm(configs, desc="configs"):
         torch.set_num_threads(torch_threads)
-        cfg = LocomotionConfig(num_envs=n, nthread=args.threads, solver=SOLVERS[solver])
-        res = time_env_and_replay(cfg, args.steps, args.rounds)
-        rows.append(
-            {"terrain": "flat", "solver": solver, "N": n, "torch_threads": torch_threads, **res}
+        stage = 0 if terrain == "flat" else 9
+        cfg = LocomotionConfig(
+            num_envs=n,
+            nthread=args.threads,
+            solver=SOLVERS[solver],
+            terrain=terrain,
+            terrain_stage=stage,
         )
+        res = time_env_and_replay(cfg, args.steps, args.rounds)
+        label = "flat" if terrain == "flat" else "mixed, stage 9"
+        rows.append(
+            {"terrain": label, "solver": solver, "N": n, "torch_threads": torch_threads, **res}
+        )
+    flat = {
+        r["N"]: r["env_steps_per_s"]
+        for r in rows
+        if r["terrain"] == "flat" and r["solver"] == default and r["torch_threads"] == 1
+    }
+    for r in rows:
+        r["env_vs_flat_same_N"] = r["env_steps_per_s"] / flat[r["N"]]
     write_csv(rows, "env_throughput")
     fig, ax = subplots(figsize=(8, 4))
-    labels = [f"{r['solver'].split(',')[0]}\nN={r['N']}, t={r['torch_threads']}" for r in rows]
+    labels = [
+        f"{r['terrain'].split(',')[0]}, {r['solver'].split(',')[0]}\nN={r['N']}, t={r['torch_threads']}"
+        for r in rows
+    ]
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [r["raw_rollout_steps_per_s"] for r in rows], 0.4, label="raw mujoco.rollout")
     ax.bar(x + 0.2, [r["env_steps_per_s"] for r in rows], 0.4, label="LeggedLocomotion + costs")
     ax.set_xticks(x, labels)
     ax.set_ylabel("control steps / s")
-    ax.set_title("Go1-class, flat, decimation 4 (50 Hz policy)")
+    ax.set_title("Go1-class, decimation 4 (50 Hz policy)")
+    ax.tick_params(axis="x", labelsize=7)
     ax.legend()
     save_plot(fig, "env_throughput")
     notes = "\n".join(
@@ -180,7 +205,13 @@ def main() -> None:
         f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}; TorchRL + cost-transform floor "
         f"{r['torchrl_floor_ms_per_step']:.2f} ms/step, so at most {r['max_ratio_given_floor']:.2f} is reachable"
         for r in rows
-        if r["solver"] == default
+        if r["solver"] == default and r["terrain"] == "flat"
+    )
+    notes += "\n" + "\n".join(
+        f"- rough (mixed, stage 9), N = {r['N']}: {r['env_vs_flat_same_N']:.2f}× the flat env's steps/s "
+        f"(issue 5's goal ≥ 0.6×; domain randomisation not in yet)"
+        for r in rows
+        if r["terrain"] != "flat"
     )
     write_markdown(rows, "env_throughput", "Legged env throughput vs raw MuJoCo", notes)
     print(notes)
