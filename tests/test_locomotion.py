@@ -311,3 +311,34 @@ def test_blown_up_transition_repeats_the_previous_measurements():
     for k, v in out["signals"].items():
         if k != "instability":
             np.testing.assert_array_equal(v[1], prev["signals"][k][1])
+
+
+@pytest.mark.parametrize("decimation, lag_steps", [(4, (1, 2, 3)), (2, (2, 4, 6))])
+def test_observation_history_is_at_minus_20_40_60_ms(decimation, lag_steps):
+    # 50 Hz: 1/2/3 policy steps back; 100 Hz (the paper's rate): 2/4/6 steps back.
+    core = _core(num_envs=2, decimation=decimation)
+    core.reset()
+    rng = np.random.default_rng(0)
+    errors, actions = [], []
+    for _ in range(8):
+        a = rng.normal(size=(2, core.nj))
+        out = core.step(a)
+        q = out["signals"]["joint_pos"]
+        errors.append(
+            np.concatenate(
+                [
+                    core.q_nominal + core.cfg.action_scale * np.clip(a, -10, 10) - q,
+                    out["signals"]["joint_vel"],
+                ],
+                -1,
+            )
+        )
+        actions.append(a)
+    nj = core.nj
+    start = 3 + 3 + 3 + 2 * nj
+    hist = out["observation"][:, start : start + 3 * 2 * nj].reshape(2, 3, 2 * nj)
+    for h, lag in zip(hist.transpose(1, 0, 2), lag_steps):
+        np.testing.assert_allclose(h, errors[-1 - lag])
+    act = out["observation"][:, start + 6 * nj : start + 8 * nj].reshape(2, 2, nj)
+    np.testing.assert_allclose(act[:, 0], actions[-1])
+    np.testing.assert_allclose(act[:, 1], actions[-2])
