@@ -47,7 +47,7 @@ class LeggedLocomotion(EnvBase):
         self.config = config
         self.core = LocomotionCore(config)
         super().__init__(batch_size=torch.Size([config.num_envs]), device="cpu")
-        self._last_signals = self._zero_signals()  # shapes and dtypes of every signal
+        self._signal_template = self._zero_signals()  # shapes and dtypes of every signal
         self._make_specs()
 
     # ------------------------------------------------------------------ specs
@@ -85,7 +85,7 @@ class LeggedLocomotion(EnvBase):
                     if v.dtype == bool
                     else Unbounded(shape=(N, *v.shape[1:]), dtype=torch.float32)
                 )
-                for k, v in self._last_signals.items()
+                for k, v in self._signal_template.items()
             },
             shape=(N,),
         )
@@ -124,7 +124,7 @@ class LeggedLocomotion(EnvBase):
                 np.ascontiguousarray(x, dtype=np.bool_ if x.dtype == bool else np.float32)
             )
 
-        sig = {k: t(v).reshape(N, *self._last_signals[k].shape[1:]) for k, v in signals.items()}
+        sig = {k: t(v).reshape(N, *self._signal_template[k].shape[1:]) for k, v in signals.items()}
         return TensorDict(
             {
                 "observation": t(obs["observation"]),

@@ -142,8 +142,15 @@ class ConstrainedPolicyLoss(LossModule):
         The arguments are remembered: ``set_keys`` rebuilds the estimators with them.
         """
         if value_type not in (None, ValueEstimators.GAE):
-            raise ValueError(f"{type(self).__name__}: only GAE value estimation is supported, got {value_type}.")
-        self._estimator_args = {"gamma": gamma, "lmbda": lmbda, "cost_normalization": cost_normalization, **kwargs}
+            raise ValueError(
+                f"{type(self).__name__}: only GAE value estimation is supported, got {value_type}."
+            )
+        self._estimator_args = {
+            "gamma": gamma,
+            "lmbda": lmbda,
+            "cost_normalization": cost_normalization,
+            **kwargs,
+        }
         gamma = self.gamma if gamma is None else gamma
         self._value_estimator = GAE(
             gamma=gamma,
@@ -199,7 +206,7 @@ class ConstrainedPolicyLoss(LossModule):
         if value is None:
             raise KeyError(
                 f"{type(self).__name__}: the {what} key {key!r} is missing from the tensordict "
-                f"(set it with loss.set_keys({what}=...)).".replace("'", "'")
+                f"(set it with loss.set_keys({what}=...))."
             )
         return value
 

@@ -68,7 +68,9 @@ class ValueAndCostCriticLoss(LossModule):
             K = target.shape[-1]
             err = (pred - target).pow(2).reshape(-1, K).mean(0)
             if self.normalize_cost_heads:
-                scale = target.reshape(-1, K).var(0, unbiased=False).clamp_min(1e-6)  # finite for one row
+                scale = (
+                    target.reshape(-1, K).var(0, unbiased=False).clamp_min(1e-6)
+                )  # finite for one row
                 out["loss_cost_value"] = (err / scale).mean()
             else:
                 out["loss_cost_value"] = err.mean()

@@ -120,7 +120,15 @@ class CostTerm:
         return f"{type(self).__name__}({fields})"
 
 
-class Signal(CostTerm):
+class _SingleKeyTerm(CostTerm):
+    """A term over one signal key (the common case)."""
+
+    def __init__(self, key: NestedKey) -> None:
+        self.key = _as_tuple(key)
+        self.in_keys = (self.key,)
+
+
+class Signal(_SingleKeyTerm):
     """The signal itself (a per-step scalar, optionally with a trailing singleton dim).
 
     Examples:
@@ -128,10 +136,6 @@ class Signal(CostTerm):
         >>> Signal("cost")(TensorDict({"cost": torch.tensor([[1.0], [0.0]])}, [2]))
         tensor([1., 0.])
     """
-
-    def __init__(self, key: NestedKey) -> None:
-        self.key = _as_tuple(key)
-        self.in_keys = (self.key,)
 
     def compute(self, td, batch_dims):
         x = self.read(td, self.key).float()
@@ -143,7 +147,7 @@ class Signal(CostTerm):
         return x.reshape(x.shape[:batch_dims])
 
 
-class OutOfRangeFraction(CostTerm):
+class OutOfRangeFraction(_SingleKeyTerm):
     """Fraction of elements outside ``[low, high]``: ``(1/n) Σ_i 1[x_i < low_i or x_i > high_i]``.
 
     ``low``/``high`` are scalars or tensors broadcastable to the signal's element shape (e.g.
@@ -170,8 +174,7 @@ class OutOfRangeFraction(CostTerm):
                 f"OutOfRangeFraction: 'reduce' must be 'fraction' or 'any', got {reduce!r}."
             )
         self.reduce = reduce
-        self.key = _as_tuple(key)
-        self.in_keys = (self.key,)
+        super().__init__(key)
         self.low = torch.as_tensor(low, dtype=torch.float32)
         self.high = torch.as_tensor(high, dtype=torch.float32)
         if (self.low > self.high).any():
@@ -187,14 +190,10 @@ class OutOfRangeFraction(CostTerm):
         return outside.any(-1).float() if self.reduce == "any" else outside.float().mean(-1)
 
 
-class Indicator(CostTerm):
+class Indicator(_SingleKeyTerm):
     """``1`` if any element of a boolean signal is ``True`` (e.g. any body part in contact)."""
 
     _bool_inputs = True
-
-    def __init__(self, key: NestedKey) -> None:
-        self.key = _as_tuple(key)
-        self.in_keys = (self.key,)
 
     def compute(self, td, batch_dims):
         x = self.read(td, self.key)
@@ -203,7 +202,7 @@ class Indicator(CostTerm):
         return x.float()
 
 
-class ThresholdExceedance(CostTerm):
+class ThresholdExceedance(_SingleKeyTerm):
     """``1[x > threshold]`` (``below=True``: ``1[x < threshold]``) reduced over elements.
 
     Args:
@@ -225,8 +224,7 @@ class ThresholdExceedance(CostTerm):
             raise ValueError(
                 f"ThresholdExceedance: 'reduce' must be 'any' or 'fraction', got {reduce!r}."
             )
-        self.key = _as_tuple(key)
-        self.in_keys = (self.key,)
+        super().__init__(key)
         self.threshold = torch.as_tensor(threshold, dtype=torch.float32)
         self.below = below
         self.reduce = reduce
@@ -264,7 +262,7 @@ class MismatchFraction(CostTerm):
         return diff.flatten(batch_dims).float().mean(-1) if a.ndim > batch_dims else diff.float()
 
 
-class VectorNorm(CostTerm):
+class VectorNorm(_SingleKeyTerm):
     """``scale · ‖x‖_ord`` over the signal's elements.
 
     Examples:
@@ -277,8 +275,7 @@ class VectorNorm(CostTerm):
     """
 
     def __init__(self, key: NestedKey, *, ord: float = 2.0, scale: float = 1.0) -> None:
-        self.key = _as_tuple(key)
-        self.in_keys = (self.key,)
+        super().__init__(key)
         self.ord = float(ord)
         self.scale = float(scale)
 
@@ -333,24 +330,16 @@ class MaskedMean(CostTerm):
         return (mag * m).sum(-1) / m.sum(-1).clamp_min(1.0)
 
 
-class MeanOver(CostTerm):
+class MeanOver(_SingleKeyTerm):
     """``(1/n) Σ_i x_i`` over the signal's elements (e.g. the mean swing-peak foot height)."""
-
-    def __init__(self, key: NestedKey) -> None:
-        self.key = _as_tuple(key)
-        self.in_keys = (self.key,)
 
     def compute(self, td, batch_dims):
         x = self.read(td, self.key).float()
         return x.flatten(batch_dims).mean(-1) if x.ndim > batch_dims else x
 
 
-class MaxOver(CostTerm):
+class MaxOver(_SingleKeyTerm):
     """``max_i x_i`` over the signal's elements (e.g. the highest foot above local terrain)."""
-
-    def __init__(self, key: NestedKey) -> None:
-        self.key = _as_tuple(key)
-        self.in_keys = (self.key,)
 
     def compute(self, td, batch_dims):
         x = self.read(td, self.key).float()
