@@ -243,7 +243,9 @@ def mirror_functions(
     return mirror_state, mirror_action
 
 
-def symmetry_constraint(core, limit: float = 0.1) -> SymmetryConstraint:
+def symmetry_constraint(
+    core, limit: float = 0.1, max_samples: int | None = None
+) -> SymmetryConstraint:
     """The paper's symmetry constraint (limit 0.1) for the robot of ``core``."""
     mirror_state, mirror_action = mirror_functions(core)
-    return SymmetryConstraint(mirror_state, mirror_action, limit=limit)
+    return SymmetryConstraint(mirror_state, mirror_action, limit=limit, max_samples=max_samples)

@@ -12,6 +12,7 @@ collision geom — so there is no per-env Python loop over contacts.
 
 from __future__ import annotations
 
+import copy
 import math
 
 import mujoco
@@ -181,6 +182,35 @@ class LocomotionCore:
         # rollout's output buffers, reused every step (no per-step allocation)
         self._out_state = np.zeros((N, config.decimation, self.nstate))
         self._out_sens = np.zeros((N, config.decimation, m.nsensordata))
+
+    # ------------------------------------------------------------------ checkpointing
+    #: Attributes that change while the env runs (everything else is derived from the config).
+    DYNAMIC_STATE = (
+        "state", "sensordata", "command", "episode_time", "step_count", "next_resample",
+        "err_hist", "q_des_hist", "action_hist", "air_time", "swing_max", "clearance",
+        "instability_count", "_last_obs", "_last_step",
+    )  # fmt: skip
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue these N simulations bit for bit (incl. the RNG)."""
+        out = {k: copy.deepcopy(getattr(self, k)) for k in self.DYNAMIC_STATE}
+        out["rng"] = copy.deepcopy(self.rng.bit_generator.state)
+        out["shape"] = (self.N, self.nstate)
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores :meth:`state_dict`'s output (same robot and ``num_envs``)."""
+        if tuple(state.get("shape", ())) != (self.N, self.nstate):
+            raise ValueError(
+                f"LocomotionCore.load_state_dict: state is for (num_envs, nstate) = "
+                f"{tuple(state.get('shape', ()))}, this env has {(self.N, self.nstate)}."
+            )
+        missing = [k for k in (*self.DYNAMIC_STATE, "rng") if k not in state]
+        if missing:
+            raise KeyError(f"LocomotionCore.load_state_dict: state lacks {missing}.")
+        for k in self.DYNAMIC_STATE:
+            setattr(self, k, copy.deepcopy(state[k]))
+        self.rng.bit_generator.state = copy.deepcopy(state["rng"])
 
     # ------------------------------------------------------------------ layout
     def _history_steps(self) -> list[int]:

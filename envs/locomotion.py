@@ -172,6 +172,13 @@ class LeggedLocomotion(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.core.rng = np.random.default_rng(seed)
 
+    def state_dict(self) -> dict:
+        """The simulations' dynamic state (for checkpoints: a resumed run continues exactly)."""
+        return self.core.state_dict()
+
+    def load_state_dict(self, state: dict) -> None:
+        self.core.load_state_dict(state)
+
     @property
     def instability_count(self) -> int:
         """Number of env resets caused by simulation blow-ups since construction."""

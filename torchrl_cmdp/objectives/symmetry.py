@@ -31,6 +31,9 @@ class SymmetryConstraint:
         limit: ``D`` (paper: 0.1).
         name: used in logs (``cost/<name>``).
         mean_key: where the actor writes its mean (default ``"loc"``).
+        max_samples: estimate the cost on at most this many states of the batch (an evenly
+            strided, deterministic subset — the cost is an average over states, and two extra
+            actor passes over a 12k batch cost as much as the rest of a TRPO step); ``None``: all.
     """
 
     def __init__(
@@ -41,15 +44,22 @@ class SymmetryConstraint:
         *,
         name: str = "symmetry",
         mean_key: str = "loc",
+        max_samples: int | None = None,
     ) -> None:
         if not limit > 0:
             raise ValueError(f"SymmetryConstraint: 'limit' must be > 0, got {limit}.")
+        if max_samples is not None and max_samples < 1:
+            raise ValueError(f"SymmetryConstraint: 'max_samples' must be ≥ 1, got {max_samples}.")
+        self.max_samples = max_samples
         self.mirror_state, self.mirror_action = mirror_state, mirror_action
         self.limit, self.name, self.mean_key = float(limit), name, mean_key
 
     def cost(self, actor, tensordict: TensorDictBase) -> Tensor:
         """``E_s ‖μ(s) − Ψ_a(μ(Ψ_s(s)))‖₁`` (differentiable in the actor's parameters)."""
         inputs = tensordict.select(*actor.in_keys, strict=False)
+        if self.max_samples is not None and inputs.numel() > self.max_samples:
+            flat = inputs.reshape(-1)
+            inputs = flat[:: -(-flat.numel() // self.max_samples)]
         mu = _mean(actor.get_dist(inputs))
         mu_m = _mean(actor.get_dist(self.mirror_state(inputs.clone(False))))
         return (mu - self.mirror_action(mu_m)).abs().sum(-1).mean()

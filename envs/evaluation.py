@@ -1,0 +1,123 @@
+"""Deterministic evaluation of a locomotion policy: the paper's metrics from one batched rollout.
+
+:func:`evaluate_policy` runs ``num_envs`` copies of the task for ``seconds`` with the policy's
+mean action (torchrl's ``ExplorationType.DETERMINISTIC``) and returns per-step averages:
+
+* ``tracking_error`` — E[‖cmd_vxy − v_xy‖² + (cmd_ωz − ω_z)²] (the paper's metric);
+* ``cost/<name>`` — each constraint's per-step cost, in the unit of its limit ``D``;
+* ``reward/<term>`` — the reward terms; ``torque_sq`` = E‖τ‖² (N²m²) and ``smoothness`` =
+  E[‖Δq_des‖² + ‖Δ²q_des‖²] (rad²), recovered from the rewards through their coefficients;
+* ``traversability`` — :func:`traversability`; ``falls`` — terminations per env-minute.
+
+Example:
+    >>> import envs, torch
+    >>> from torchrl_cmdp.modules import TeacherActor
+    >>> base = envs.LeggedLocomotion(num_envs=2)
+    >>> actor = TeacherActor(base.core.obs_dim, base.core.priv_dim, base.core.nj)
+    >>> m = evaluate_policy(actor, base.config, num_envs=2, seconds=0.2)
+    >>> 0 <= m["traversability"] <= 1
+    True
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from envs.config import LocomotionConfig
+from envs.constraints import paper_constraints, paper_cost_transform
+from envs.locomotion import LeggedLocomotion
+
+__all__ = ["evaluate_policy", "traversability", "summarize_rollout"]
+
+
+def traversability(command: torch.Tensor, lin_vel: torch.Tensor, min_speed: float = 0.1):
+    """Progress along the commanded direction relative to the command, in [0, 1] (Lee et al. 2020).
+
+    Per step ``clip(v_xy·ĉ / ‖c_xy‖, 0, 1)``, averaged over steps whose planar command is at least
+    ``min_speed`` (turn-in-place commands carry no direction); NaN when there are none.
+    """
+    c, v = command[..., :2], lin_vel[..., :2]
+    speed = c.norm(dim=-1)
+    keep = speed >= min_speed
+    if not keep.any():
+        return float("nan")
+    progress = (v * c).sum(-1)[keep] / speed[keep] ** 2
+    return float(progress.clamp(0, 1).mean())
+
+
+def summarize_rollout(
+    rollout: TensorDictBase, env: TransformedEnv, constraint_names, policy_dt: float
+) -> dict[str, float]:
+    """The evaluation metrics from a ``[N, T]`` rollout of ``env`` (see the module docstring)."""
+    nxt = rollout["next"]
+    core = env.base_env.core
+    cfg = core.cfg
+    out: dict[str, float] = {
+        "tracking_error": float(nxt["signals", "tracking_error"].mean()),
+        "reward": float(nxt["reward"].mean()),
+    }
+    cost = nxt["cost"].reshape(-1, len(constraint_names)).mean(0)
+    out.update({f"cost/{n}": float(c) for n, c in zip(constraint_names, cost.tolist())})
+    for k in ("tracking", "torque", "smoothness"):
+        out[f"reward/{k}"] = float(nxt["reward_terms", k].mean())
+    out["torque_sq"] = float(-nxt["reward_terms", "torque"].mean() / core.k_torque)
+    out["smoothness"] = float(-nxt["reward_terms", "smoothness"].mean() / cfg.k_smoothness)
+    out["traversability"] = traversability(
+        nxt["signals", "command"], nxt["signals", "base_lin_vel"]
+    )
+    minutes = rollout.batch_size.numel() * policy_dt / 60
+    out["falls_per_env_minute"] = float(nxt["terminated"].sum()) / minutes
+    out["env_steps"] = float(rollout.batch_size.numel())
+    return out
+
+
+def evaluate_policy(
+    policy,
+    config: LocomotionConfig,
+    *,
+    num_envs: int = 64,
+    seconds: float = 10.0,
+    seed: int = 12345,
+    limits: dict[str, float] | None = None,
+    symmetry=None,
+    env_transforms=(),
+) -> dict[str, float]:
+    """Runs ``policy`` deterministically and returns the metrics of :func:`summarize_rollout`.
+
+    Args:
+        policy: a TorchRL actor reading the env's keys (teacher or student).
+        config: the training env's config; ``num_envs`` and ``seed`` are replaced.
+        num_envs, seconds: evaluation batch and horizon (paper metric: 64 envs × 10 s).
+        seed: evaluation seed (fixed, so every checkpoint sees the same commands).
+        limits: constraint-limit overrides used in training (for ``cost/<name>`` units only).
+        symmetry: a :class:`~torchrl_cmdp.objectives.SymmetryConstraint` to measure
+            ``cost/symmetry`` on the visited states.
+        env_transforms: extra transforms (e.g. a student's ``InitTracker`` and hidden-state primer).
+    """
+    if seconds <= 0 or num_envs < 1:
+        raise ValueError(
+            f"evaluate_policy: 'seconds' > 0 and 'num_envs' ≥ 1, got {seconds}, {num_envs}."
+        )
+    cfg = replace(config, num_envs=num_envs, seed=seed)
+    base = LeggedLocomotion(cfg)
+    env = TransformedEnv(base, paper_cost_transform(base, **(limits or {})))
+    for t in env_transforms:
+        env.append_transform(t)
+    names = paper_constraints(cfg.robot, **(limits or {})).names
+    steps = max(1, int(round(seconds / cfg.policy_dt)))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        ro = env.rollout(steps, policy, break_when_any_done=False)
+        out = summarize_rollout(ro, env, names, cfg.policy_dt)
+        if symmetry is not None:
+            flat = ro.reshape(-1)
+            idx = torch.from_numpy(np.random.default_rng(0).permutation(flat.numel())[:8192])
+            out["cost/symmetry"] = float(symmetry.cost(policy, flat[idx]))
+    out["instabilities"] = float(base.instability_count)
+    env.close()
+    return out

@@ -1,0 +1,281 @@
+"""Report card of a locomotion run: constraint-satisfaction table, metrics, plots, video.
+
+:func:`write_report` turns a run's ``metrics.csv`` and a final deterministic evaluation
+(:func:`envs.evaluation.evaluate_policy`) into ``report.md`` and ``plots/*.png``:
+
+* ``plots/learning_curves.png`` — reward and tracking error against wall time (training batches
+  and periodic deterministic evaluations);
+* ``plots/constraints.png`` — one panel per constraint, its cost against its limit line;
+* ``plots/reward_terms.png`` — the three reward terms.
+
+:func:`constraint_line` is the one-line "cost/limit ✓" summary the recipes print per iteration.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from torchrl_cmdp import ConstraintSet
+
+__all__ = ["constraint_line", "plot_run", "render_video", "write_report"]
+
+_SHORT = {
+    "joint_position": "jp",
+    "joint_velocity": "jv",
+    "joint_torque": "jt",
+    "body_contact": "bc",
+    "com_frame": "com",
+    "gait_pattern": "gp",
+    "orthogonal_velocity": "ov",
+    "contact_velocity": "cv",
+    "foot_clearance": "fc",
+    "foot_height": "fh",
+    "symmetry": "sym",
+}
+
+
+def constraint_line(
+    constraints: ConstraintSet,
+    costs: Sequence[float] | None,
+    *,
+    header: bool = False,
+    extra: Mapping[str, float] | None = None,
+) -> str:
+    """``jp .010/.025✓ jv …`` (or the limits when ``header``)."""
+    parts = []
+    for i, c in enumerate(constraints):
+        short = _SHORT.get(c.name, c.name[:4])
+        if header:
+            parts.append(f"{short}≤{c.limit:g}")
+        else:
+            parts.append(f"{short} {costs[i]:.3f}{'✓' if costs[i] <= c.limit else '✗'}")
+    for name, value in (extra or {}).items():
+        parts.append(f"{_SHORT.get(name, name)} {value:.3f}")
+    return ("limits: " if header else "") + "  ".join(parts)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_run(
+    rows: Sequence[Mapping[str, float]],
+    constraints: ConstraintSet,
+    plots: Path,
+    *,
+    symmetry_limit=None,
+):
+    """Writes the three PNGs from metrics rows; returns their paths."""
+    plt = _plt()
+    plots.mkdir(parents=True, exist_ok=True)
+
+    def series(key):
+        pts = [(r["wall_s"] / 60, r[key]) for r in rows if key in r and math.isfinite(r[key])]
+        return ([p[0] for p in pts], [p[1] for p in pts]) if pts else ([], [])
+
+    paths = []
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax[0].plot(*series("reward"), label="training batch")
+    ax[0].plot(*series("eval/reward"), "o-", label="deterministic eval")
+    ax[0].set(xlabel="wall time (min)", ylabel="reward per step", title="reward")
+    ax[1].plot(*series("tracking_error"), label="training batch")
+    ax[1].plot(*series("eval/tracking_error"), "o-", label="deterministic eval")
+    ax[1].axhline(0.74, color="grey", ls=":", label="standing still")
+    ax[1].set(xlabel="wall time (min)", ylabel="‖Δv_xy‖² + Δω_z²", title="tracking error")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(plots / "learning_curves.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    names = list(constraints.names) + (["symmetry"] if symmetry_limit is not None else [])
+    limits = [c.limit for c in constraints] + (
+        [symmetry_limit] if symmetry_limit is not None else []
+    )
+    cols = 4
+    nrow = math.ceil(len(names) / cols)
+    fig, axes = plt.subplots(nrow, cols, figsize=(3.2 * cols, 2.4 * nrow), squeeze=False)
+    for i, (n, lim) in enumerate(zip(names, limits)):
+        a = axes[i // cols][i % cols]
+        a.plot(*series(f"cost/{n}"), lw=1, label="train")
+        a.plot(*series(f"eval/cost/{n}"), "o", ms=3, label="eval")
+        a.axhline(lim, color="r", ls="--", lw=1, label="limit")
+        a.set_title(n, fontsize=9)
+        a.tick_params(labelsize=7)
+        a.grid(alpha=0.3)
+    for j in range(len(names), nrow * cols):
+        axes[j // cols][j % cols].axis("off")
+    axes[0][0].legend(fontsize=7)
+    fig.supxlabel("wall time (min)", fontsize=9)
+    fig.tight_layout()
+    paths.append(plots / "constraints.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for k in ("tracking", "torque", "smoothness"):
+        ax.plot(*series(f"reward/{k}"), label=k)
+    ax.set(xlabel="wall time (min)", ylabel="reward term per step", title="reward terms")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(plots / "reward_terms.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def render_video(
+    policy, config, path: Path, *, seconds: float = 6.0, fps: int = 25, seed: int = 7
+) -> str:
+    """Renders one deterministic episode of env 0 to MP4; returns a one-line note of what happened.
+
+    Needs an offscreen OpenGL (``MUJOCO_GL=osmesa`` with Debian's ``libosmesa6``, or EGL) and
+    ``imageio`` with ffmpeg; without them the note says which piece is missing and nothing fails.
+    """
+    import os
+    from dataclasses import replace
+
+    import mujoco
+    import torch
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from envs.locomotion import LeggedLocomotion
+
+    if os.environ.get("MUJOCO_GL", "") == "disable":
+        return "no video: rendering disabled (MUJOCO_GL=disable)."
+    try:
+        import imageio.v2 as imageio
+    except ImportError:
+        return "no video: `imageio` is not installed."
+    env = LeggedLocomotion(replace(config, num_envs=1, seed=seed))
+    core = env.core
+    try:
+        renderer = mujoco.Renderer(core.model, height=360, width=480)
+    except Exception as err:  # noqa: BLE001  (no GL backend: any of several errors)
+        return f"no video: no offscreen renderer ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})."
+    data = mujoco.MjData(core.model)
+    cam = mujoco.MjvCamera()
+    cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 120.0
+    frames, every = [], max(1, round(1 / (fps * config.policy_dt)))
+    td = env.reset()
+    try:
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            for t in range(int(seconds / config.policy_dt)):
+                td = env.step(policy(td))
+                td = td["next"].exclude("reward", "done", "terminated", "truncated")
+                if t % every:
+                    continue
+                mujoco.mj_setState(
+                    core.model, data, core.state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS
+                )
+                mujoco.mj_forward(core.model, data)
+                cam.lookat[:] = data.qpos[:3]
+                renderer.update_scene(data, cam)
+                frames.append(renderer.render().copy())
+        imageio.mimwrite(
+            path, frames, fps=max(1, round(1 / (every * config.policy_dt))), macro_block_size=1
+        )
+    except Exception as err:  # noqa: BLE001
+        return f"no video: writing failed ({type(err).__name__}: {err})."
+    finally:
+        renderer.close()  # explicitly: its destructor at interpreter exit raises a ctypes error
+    return (
+        f"video: `{path.name}` ({len(frames)} frames, env 0 of the evaluation config, seed {seed})."
+    )
+
+
+def peak_memory_gib() -> float:
+    """Peak resident memory of this process and its finished children (GiB)."""
+    kib = (
+        resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    )
+    return kib / 2**20
+
+
+def write_report(
+    run,
+    cfg,
+    constraints: ConstraintSet,
+    final: Mapping[str, float],
+    metrics,
+    *,
+    actor=None,
+    env_config=None,
+    symmetry_limit: float | None = None,
+    title: str = "Teacher",
+) -> Path:
+    """``report.md`` + plots for a run folder; returns the report's path."""
+    rows = metrics.rows
+    last = metrics.last
+    plot_paths = plot_run(rows, constraints, run.plots, symmetry_limit=symmetry_limit)
+    names = list(constraints) + ([None] if symmetry_limit is not None else [])
+    lines = [
+        f"# {title} report — `{run.path.name}`",
+        "",
+        f"Algorithm **{cfg.algorithm}**, robot **{cfg.robot}**, seed {cfg.seed}; "
+        f"{int(last.get('env_steps', 0)):,} env steps in {last.get('wall_s', 0) / 60:.1f} min of training "
+        f"({last.get('env_steps', 0) / max(last.get('wall_s', 1e-9), 1e-9):.0f} steps/s overall), "
+        f"{int(last.get('iteration', 0))} iterations. Peak memory {peak_memory_gib():.2f} GiB. "
+        f"Written {time.strftime('%Y-%m-%d %H:%M')}.",
+        "",
+        f"## Constraint satisfaction (deterministic evaluation: {cfg.eval_envs} envs × {cfg.eval_seconds:g} s)",
+        "",
+        "| constraint | type | limit | evaluation | last training batch | satisfied |",
+        "|---|---|---|---|---|---|",
+    ]
+    n_ok = 0
+    for c in names:
+        if c is None:
+            name, kind, lim, unit = "symmetry", "average", symmetry_limit, "rad"
+        else:
+            name, kind, lim, unit = c.name, c.kind, c.limit, getattr(c, "unit", "") or ""
+        ev = final.get(f"cost/{name}", float("nan"))
+        tr = last.get(f"cost/{name}", float("nan"))
+        ok = ev <= lim
+        n_ok += ok
+        lines.append(
+            f"| {name} | {kind} | {lim:g} {unit} | {ev:.4f} | {tr:.4f} | {'✓' if ok else '✗'} |"
+        )
+    lines += [
+        "",
+        f"**{n_ok} / {len(names)} constraints satisfied** in evaluation.",
+        "",
+        "## Task metrics (evaluation)",
+        "",
+        "| metric | value |",
+        "|---|---|",
+        f"| tracking error E[‖cmd_vxy − v_xy‖² + (cmd_ωz − ω_z)²] | {final['tracking_error']:.4f} (standing still ≈ 0.74) |",
+        f"| reward per step | {final['reward']:.4f} |",
+        f"| reward terms: tracking / torque / smoothness | {final['reward/tracking']:.4f} / {final['reward/torque']:.4f} / {final['reward/smoothness']:.4f} |",
+        f"| torque E‖τ‖² (N²m²) | {final['torque_sq']:.2f} |",
+        f"| smoothness E[‖Δq_des‖² + ‖Δ²q_des‖²] (rad²) | {final['smoothness']:.5f} |",
+        f"| traversability (progress along the command, 0..1) | {final['traversability']:.3f} |",
+        f"| falls per env-minute | {final['falls_per_env_minute']:.3f} |",
+        f"| simulation blow-ups (reset) | {int(final.get('instabilities', 0))} |",
+        "",
+        "## Plots",
+        "",
+        *[f"![{p.stem}](plots/{p.name})" for p in plot_paths],
+        "",
+    ]
+    if actor is not None:
+        note = render_video(actor, env_config, run.path / "video.mp4")
+    else:
+        note = "no video: disabled for this run (`--video false`)."
+    lines += ["## Video", "", note, ""]
+    path = run.path / "report.md"
+    path.write_text("\n".join(lines))
+    return path

@@ -1,0 +1,481 @@
+"""Train a constraint-satisfying locomotion teacher with IPO-TRPO (the main job).
+
+The paper's recipe on the built-in Go1-class quadruped: 3 rewards, 11 constraints (10 measured by
+the env + the policy's mirror symmetry), a teacher actor (privileged MLP encoder + MLP actor, a
+Gaussian with state-independent std), a value critic and a multi-head cost critic, K-cost GAE,
+adaptive thresholds (α = 0.02) and a log barrier (t = 100) optimised by a TRPO step.
+
+    python recipes/ipo_teacher.py                          # default: 45 min on this 2-core machine
+    python recipes/ipo_teacher.py --preset smoke           # ≤ 2 min, every artefact (CI)
+    python recipes/ipo_teacher.py --algorithm p3o --seed 1 --budget-minutes 20
+    python recipes/ipo_teacher.py --limit contact_velocity=0.1 --k-tracking 5
+    python recipes/ipo_teacher.py --resume runs/ipo-trpo_go1_s0_20261214-060000
+
+The run folder holds ``config.json`` (config, seed, package versions, git commit), ``metrics.csv``
+(one row per iteration), ``checkpoints/latest.pt`` (atomic; policy, critics, optimiser, env and RNG
+states), ``plots/*.png`` and ``report.md`` (the constraint-satisfaction table of a deterministic
+evaluation). A killed run continues with ``--resume`` and ends exactly as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+# Headless rendering for the evaluation video: OSMesa where Debian's libosmesa6 is installed,
+# else rendering off (a wrong MUJOCO_GL breaks `import mujoco` itself).
+if "MUJOCO_GL" not in os.environ:
+    import ctypes.util
+
+    os.environ["MUJOCO_GL"] = "osmesa" if ctypes.util.find_library("OSMesa") else "disable"
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch import nn  # noqa: E402
+from torchrl.envs import TransformedEnv  # noqa: E402
+from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
+from torchrl.modules import MLP, ValueOperator  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+import envs  # noqa: E402
+from envs.evaluation import evaluate_policy  # noqa: E402
+from envs.report import constraint_line, write_report  # noqa: E402
+from torchrl_cmdp import ConstraintSet  # noqa: E402
+from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_cmdp.modules import MultiHeadCostValue, TeacherActor  # noqa: E402
+from torchrl_cmdp.objectives import (  # noqa: E402
+    CPOLoss,
+    IPOLoss,
+    P3OLoss,
+    PPOLagLoss,
+    ValueAndCostCriticLoss,
+)
+from torchrl_cmdp.optim import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater  # noqa: E402
+from torchrl_cmdp.runs import MetricsLog, RunFolder, parse_config  # noqa: E402
+
+ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
+
+
+@dataclass
+class TeacherConfig:
+    """Everything a run depends on (saved to ``config.json``; each field is a CLI flag)."""
+
+    robot: str = "go1"
+    """Built-in robot (``envs.ROBOTS``)."""
+    algorithm: str = "ipo-trpo"
+    """One of ipo-trpo, ipo-ppo, cpo, p3o, ppo-lag, trpo (reward only), ppo (reward only)."""
+    seed: int = 0
+    """Seed of torch, the env and the evaluation."""
+    budget_minutes: float = 45.0
+    """Wall-clock budget of training (evaluation and report come after it); 0 = no limit."""
+    budget_steps: int = 0
+    """Env-step budget; 0 = no limit. With both set, the first reached ends training. A
+    step budget makes a run reproducible to the bit (a time budget depends on the machine)."""
+    num_envs: int = 512
+    """Parallel simulations."""
+    steps_per_iteration: int = 24
+    """Policy steps per env and iteration (batch = num_envs × this)."""
+    gamma: float = 0.99
+    """Discount γ (limits enter as D / (1 − γ))."""
+    lmbda: float = 0.95
+    """GAE λ for the reward and every cost."""
+    barrier_t: float = 100.0
+    """IPO's log-barrier t (paper: 100)."""
+    alpha: float = 0.02
+    """Adaptive-threshold margin α (paper: 0.02)."""
+    max_kl: float = 0.01
+    """Trust region δ (TRPO-based methods)."""
+    fvp_subsample: float = 0.2
+    """Fraction of the batch used for Fisher-vector products (TRPO-based methods)."""
+    cg_iters: int = 10
+    """Conjugate-gradient iterations (TRPO-based methods)."""
+    ppo_epochs: int = 5
+    """Epochs per iteration (first-order methods)."""
+    ppo_minibatches: int = 4
+    """Minibatches per epoch (first-order methods)."""
+    policy_lr: float = 1e-3
+    """Adam learning rate of the policy (first-order methods)."""
+    clip_epsilon: float = 0.2
+    """PPO clip range (first-order methods)."""
+    critic_lr: float = 1e-3
+    """Adam learning rate of the value and cost critics."""
+    critic_epochs: int = 5
+    """Critic regression passes per iteration."""
+    critic_minibatch: int = 4096
+    """Critic minibatch size."""
+    init_std: float = 0.3
+    """Initial action std (state independent; 0.6 drowned the signal in jitter here)."""
+    actor_cells: tuple[int, ...] = (256, 128, 64)
+    """Hidden layers of the actor MLP."""
+    critic_cells: tuple[int, ...] = (256, 128, 64)
+    """Hidden layers of the value and cost critics."""
+    latent_dim: int = 16
+    """Size of the privileged encoder's latent."""
+    symmetry: bool = True
+    """Add the paper's symmetry constraint (IPO methods; limit 0.1)."""
+    limits: dict[str, float] = field(default_factory=dict)
+    """Constraint-limit overrides by name (``--limit contact_velocity=0.1``)."""
+    tracking_kernel: str = "l2"
+    """Command-tracking reward kernel: ``l2`` (paper default) or ``exp``."""
+    k_tracking: float = 10.0
+    """k_c of the tracking reward."""
+    k_smoothness: float = 0.06
+    """k_s of the smoothness reward."""
+    torque_scale: float = 1.0
+    """s_τ in k_τ = s_τ·k̂_τ·m̄/m."""
+    command_vx: tuple[float, float] = (-1.0, 1.0)
+    """Forward velocity command range (m/s)."""
+    command_vy: tuple[float, float] = (-0.5, 0.5)
+    """Lateral velocity command range (m/s)."""
+    command_wz: tuple[float, float] = (-1.0, 1.0)
+    """Yaw-rate command range (rad/s)."""
+    eval_envs: int = 64
+    """Envs of the final deterministic evaluation (paper metric: 64)."""
+    eval_seconds: float = 10.0
+    """Length of the final evaluation (s)."""
+    eval_every_minutes: float = 5.0
+    """Also evaluate during training this often (learning curve vs wall time); 0 = never."""
+    checkpoint_every: int = 10
+    """Write ``checkpoints/latest.pt`` every this many iterations (and at the end)."""
+    video: bool = True
+    """Render one evaluation episode to ``video.mp4`` when a renderer is available."""
+    update_threads: int = 2
+    """Torch threads of the update (collection runs torch on 1 thread: MuJoCo's rollout threads
+    own the cores then; measured here the update takes 1.2 s on 2 threads vs 2.2 s on 1)."""
+    symmetry_samples: int = 2048
+    """States per batch on which the symmetry cost is estimated (all: 0)."""
+    output_dir: str = "runs"
+    """Parent folder of the run folder."""
+    run_name: str = ""
+    """Run folder name; empty: ``<algorithm>_<robot>_s<seed>_<date>``."""
+    preset: str = "default"
+    """``default`` or ``smoke`` (a ≤ 2 min run that writes every artefact)."""
+
+
+PRESETS: dict[str, dict] = {
+    "default": {},
+    "smoke": dict(
+        budget_minutes=0.0,
+        budget_steps=64 * 16 * 6,
+        num_envs=64,
+        steps_per_iteration=16,
+        critic_epochs=2,
+        eval_envs=8,
+        eval_seconds=1.0,
+        eval_every_minutes=0.0,
+        checkpoint_every=2,
+        video=False,
+    ),
+}
+
+
+# ----------------------------------------------------------------------------- building blocks
+def make_env(cfg: TeacherConfig, num_envs: int, seed: int) -> TransformedEnv:
+    """The task with the paper's cost transform (costs [N, 10] under ``("next", "cost")``)."""
+    base = envs.LeggedLocomotion(
+        robot=cfg.robot,
+        num_envs=num_envs,
+        seed=seed,
+        tracking_kernel=cfg.tracking_kernel,
+        k_tracking=cfg.k_tracking,
+        k_smoothness=cfg.k_smoothness,
+        torque_scale=cfg.torque_scale,
+        command_vx=tuple(cfg.command_vx),
+        command_vy=tuple(cfg.command_vy),
+        command_wz=tuple(cfg.command_wz),
+    )
+    return TransformedEnv(base, envs.paper_cost_transform(base, **cfg.limits))
+
+
+def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, MultiHeadCostValue]:
+    actor = TeacherActor(
+        core.obs_dim,
+        core.priv_dim,
+        core.nj,
+        latent_dim=cfg.latent_dim,
+        actor_cells=cfg.actor_cells,
+        init_std=cfg.init_std,
+    )
+    width = core.obs_dim + core.priv_dim
+    value = ValueOperator(
+        MLP(
+            in_features=width,
+            out_features=1,
+            num_cells=list(cfg.critic_cells),
+            activation_class=nn.ELU,
+        ),
+        in_keys=["observation", "privileged"],
+    )
+    cost_value = MultiHeadCostValue(
+        ["observation", "privileged"],
+        len(envs.ENV_CONSTRAINTS),
+        in_features=width,
+        num_cells=list(cfg.critic_cells),
+    )
+    return actor, value, cost_value
+
+
+def make_optimiser(cfg: TeacherConfig, actor, value, cost_value, core, constraints: ConstraintSet):
+    """The policy loss and its updater for ``cfg.algorithm``."""
+    algo = cfg.algorithm
+    reward_only = algo in ("trpo", "ppo")
+    cs = ConstraintSet([], allow_empty=True) if reward_only else constraints
+    common = dict(gamma=cfg.gamma, critic_network=value)
+    if not reward_only:
+        common["cost_critic_network"] = cost_value
+    symmetry = (
+        envs.symmetry_constraint(core, max_samples=cfg.symmetry_samples or None)
+        if cfg.symmetry and algo.startswith("ipo")
+        else None
+    )
+    first_order = dict(lr=cfg.policy_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches)
+    trust = dict(max_kl=cfg.max_kl, fvp_subsample=cfg.fvp_subsample, cg_iters=cfg.cg_iters)
+    if algo in ("ipo-trpo", "trpo"):
+        loss = IPOLoss(
+            actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha, symmetry=symmetry, **common
+        )
+        updater = TrustRegionUpdater(loss, **trust)
+    elif algo in ("ipo-ppo", "ppo"):
+        loss = IPOLoss(
+            actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha, symmetry=symmetry,
+            clip_epsilon=cfg.clip_epsilon, **common,
+        )  # fmt: skip
+        updater = FirstOrderUpdater(loss, **first_order)
+    elif algo == "cpo":
+        loss = CPOLoss(actor, cs, **common)
+        updater = CPOUpdater(loss, **trust)
+    elif algo == "p3o":
+        loss = P3OLoss(actor, cs, clip_epsilon=cfg.clip_epsilon, **common)
+        updater = FirstOrderUpdater(loss, **first_order)
+    elif algo == "ppo-lag":
+        loss = PPOLagLoss(actor, cs, clip_epsilon=cfg.clip_epsilon, **common)
+        updater = FirstOrderUpdater(loss, **first_order)
+    else:
+        raise ValueError(f"TeacherConfig: 'algorithm' must be one of {ALGORITHMS}, got {algo!r}.")
+    loss.make_value_estimator(lmbda=cfg.lmbda)
+    return loss, updater, symmetry
+
+
+def collect(env, actor, td, steps: int):
+    """``steps`` policy steps of every env (stochastic actions); partial resets as torchrl's."""
+    out = []
+    torch.set_num_threads(1)  # MuJoCo's rollout threads use the cores while the env steps
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        for _ in range(steps):
+            td = actor(td)
+            step_td, td = env.step_and_maybe_reset(td)
+            out.append(step_td)
+    return torch.stack(out, dim=1).contiguous(), td
+
+
+def fit_critics(critic_loss, critic_opt, batch, cfg: TeacherConfig) -> float:
+    flat = batch.reshape(-1)
+    last = 0.0
+    for _ in range(cfg.critic_epochs):
+        for idx in torch.randperm(flat.numel()).split(cfg.critic_minibatch):
+            critic_opt.zero_grad()
+            total = critic_loss.total(critic_loss(flat[idx]))
+            total.backward()
+            nn.utils.clip_grad_norm_(critic_opt.param_groups[0]["params"], 1.0)
+            critic_opt.step()
+            last = float(total.detach())
+    return last
+
+
+def rng_state() -> dict:
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+
+
+# ----------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> Path:
+    cfg, resume = parse_config(TeacherConfig, PRESETS, argv, description=__doc__)
+    if cfg.algorithm not in ALGORITHMS:
+        raise SystemExit(f"--algorithm must be one of {ALGORITHMS}, got {cfg.algorithm!r}")
+    run = RunFolder.open(cfg, resume, default_name=f"{cfg.algorithm}_{cfg.robot}_s{cfg.seed}")
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+
+    env = make_env(cfg, cfg.num_envs, cfg.seed)
+    base, core = env.base_env, env.base_env.core
+    constraints = envs.paper_constraints(cfg.robot, **cfg.limits)
+    actor, value, cost_value = make_agent(cfg, core)
+    loss, updater, symmetry = make_optimiser(cfg, actor, value, cost_value, core, constraints)
+    reward_only = cfg.algorithm in ("trpo", "ppo")
+    critic_loss = ValueAndCostCriticLoss(value, None if reward_only else cost_value)
+    critic_params = list(value.parameters()) + (
+        [] if reward_only else list(cost_value.parameters())
+    )
+    critic_opt = torch.optim.Adam(critic_params, lr=cfg.critic_lr)
+    policy_opt = getattr(updater, "optimizer", None)
+
+    frames = cfg.num_envs * cfg.steps_per_iteration
+    metrics = MetricsLog(run.path / "metrics.csv")
+    it, steps, elapsed = 0, 0, 0.0
+    td = env.reset()
+    if resume:
+        ck = load_checkpoint(run.checkpoint, required=["iteration", "actor", "env", "carrier"])
+        actor.load_state_dict(ck["actor"])
+        value.load_state_dict(ck["value"])
+        cost_value.load_state_dict(ck["cost_value"])
+        loss.load_state_dict(ck["loss"])
+        critic_opt.load_state_dict(ck["critic_opt"])
+        if policy_opt is not None:
+            policy_opt.load_state_dict(ck["policy_opt"])
+        base.load_state_dict(ck["env"])
+        td = ck["carrier"]
+        set_rng_state(ck["rng"])
+        it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]
+        metrics.truncate(it)
+        print(f"resumed {run.path} at iteration {it} ({steps} env steps, {elapsed / 60:.1f} min)")
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            run.checkpoint,
+            {
+                "iteration": it,
+                "steps": steps,
+                "elapsed_s": elapsed,
+                "config": dataclasses.asdict(cfg),
+                "actor": actor.state_dict(),
+                "value": value.state_dict(),
+                "cost_value": cost_value.state_dict(),
+                "loss": loss.state_dict(),
+                "critic_opt": critic_opt.state_dict(),
+                "policy_opt": policy_opt.state_dict() if policy_opt is not None else None,
+                "env": base.state_dict(),
+                "carrier": td,
+                "rng": rng_state(),
+            },
+        )
+
+    def done() -> bool:
+        return (cfg.budget_steps > 0 and steps >= cfg.budget_steps) or (
+            cfg.budget_minutes > 0 and elapsed >= 60 * cfg.budget_minutes
+        )
+
+    if cfg.budget_steps > 0:
+        bar = tqdm(
+            total=cfg.budget_steps, initial=steps, unit="step", unit_scale=True, dynamic_ncols=True
+        )
+    else:
+        bar = tqdm(
+            total=round(60 * cfg.budget_minutes),
+            initial=round(elapsed),
+            unit="s",
+            dynamic_ncols=True,
+        )
+    tqdm.write(constraint_line(constraints, None, header=True))
+    next_eval = (
+        (elapsed // (60 * cfg.eval_every_minutes) + 1) * 60 * cfg.eval_every_minutes
+        if cfg.eval_every_minutes > 0
+        else float("inf")
+    )
+    while not done():
+        t0 = time.perf_counter()
+        batch, td = collect(env, actor, td, cfg.steps_per_iteration)
+        t1 = time.perf_counter()
+        torch.set_num_threads(cfg.update_threads)
+        loss.estimate_advantages(batch)
+        info = updater.step(batch)
+        if isinstance(loss, PPOLagLoss):
+            loss.update_multipliers(batch)
+        critic_total = fit_critics(critic_loss, critic_opt, batch, cfg)
+        t2 = time.perf_counter()
+        it += 1
+        steps += frames
+        elapsed += t2 - t0
+        nxt = batch["next"]
+        cost = nxt["cost"].reshape(-1, len(constraints)).mean(0)
+        row = {
+            "iteration": it,
+            "env_steps": steps,
+            "wall_s": elapsed,
+            "steps_per_s": frames / (t2 - t0),
+            "collect_s": t1 - t0,
+            "update_s": t2 - t1,
+            "reward": float(nxt["reward"].mean()),
+            "tracking_error": float(nxt["signals", "tracking_error"].mean()),
+            **{
+                f"reward/{k}": float(nxt["reward_terms", k].mean())
+                for k in ("tracking", "torque", "smoothness")
+            },
+            **{f"cost/{n}": c for n, c in zip(constraints.names, cost.tolist())},
+            "action_std": float(batch["scale"].mean()),
+            "critic_loss": critic_total,
+            "episodes_done": float(nxt["done"].sum()),
+            "falls": float(nxt["terminated"].sum()),
+            **{f"opt/{k}": v for k, v in info.items() if isinstance(v, float)},
+        }
+        if symmetry is not None:
+            with torch.no_grad():
+                row["cost/symmetry"] = float(symmetry.cost(actor, batch.reshape(-1)[:4096]))
+        if elapsed >= next_eval:
+            # The learning curve's deterministic evaluations count against the time budget.
+            t3 = time.perf_counter()
+            torch.set_num_threads(1)
+            ev = evaluate_policy(
+                actor,
+                base.config,
+                num_envs=cfg.eval_envs,
+                seconds=cfg.eval_seconds,
+                seed=cfg.seed + 1000,
+                limits=cfg.limits,
+                symmetry=symmetry,
+            )
+            row.update({f"eval/{k}": v for k, v in ev.items()})
+            next_eval += 60 * cfg.eval_every_minutes
+            elapsed += time.perf_counter() - t3
+        metrics.append(row)
+        bar.update(frames if cfg.budget_steps > 0 else round(elapsed) - bar.n)
+        bar.set_postfix(
+            sps=f"{row['steps_per_s']:.0f}",
+            R=f"{row['reward']:.2f}",
+            err=f"{row['tracking_error']:.3f}",
+        )
+        extra = {"symmetry": row["cost/symmetry"]} if "cost/symmetry" in row else {}
+        tqdm.write(f"{it:>5} " + constraint_line(constraints, cost.tolist(), extra=extra))
+        if it % cfg.checkpoint_every == 0:
+            checkpoint()
+    bar.close()
+    checkpoint()
+
+    # --- final deterministic evaluation → report card, plots, video
+    torch.set_num_threads(1)
+    final = evaluate_policy(
+        actor,
+        base.config,
+        num_envs=cfg.eval_envs,
+        seconds=cfg.eval_seconds,
+        seed=cfg.seed + 1000,
+        limits=cfg.limits,
+        symmetry=symmetry,
+    )
+    (run.path / "eval.json").write_text(json.dumps(final, indent=2))
+    write_report(
+        run,
+        cfg,
+        constraints,
+        final,
+        metrics,
+        actor=actor if cfg.video else None,
+        env_config=base.config,
+        symmetry_limit=0.1 if symmetry is not None else None,
+    )
+    print(f"run folder: {run.path}")
+    return run.path
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except (CheckpointError, FileNotFoundError, FileExistsError) as err:
+        raise SystemExit(f"error: {err}") from None

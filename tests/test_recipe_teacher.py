@@ -1,0 +1,119 @@
+"""recipes/ipo_teacher.py --preset smoke: every run-folder artefact; SIGKILL + --resume equals an
+uninterrupted run (same seed) to 1e-6; a damaged checkpoint gives a one-line error."""
+
+import csv
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPE = ROOT / "recipes" / "ipo_teacher.py"
+TIMING = {"wall_s", "steps_per_s", "collect_s", "update_s"}
+
+
+def _cmd(*args):
+    return [sys.executable, str(RECIPE), "--preset", "smoke", *args]
+
+
+def _env():
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
+
+
+def _rows(run: Path):
+    with open(run / "metrics.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _assert_same_metrics(a: Path, b: Path):
+    ra, rb = _rows(a), _rows(b)
+    assert [r["iteration"] for r in ra] == [r["iteration"] for r in rb]
+    for x, y in zip(ra, rb):
+        for k in x:
+            if k in TIMING or k.startswith("opt/fvp") or x[k] == "":
+                continue
+            vx, vy = float(x[k]), float(y[k])
+            assert math.isclose(vx, vy, rel_tol=1e-6, abs_tol=1e-6), (x["iteration"], k, vx, vy)
+    ea = json.loads((a / "eval.json").read_text())
+    eb = json.loads((b / "eval.json").read_text())
+    for k in ea:
+        assert math.isclose(ea[k], eb[k], rel_tol=1e-6, abs_tol=1e-6), (k, ea[k], eb[k])
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    proc = subprocess.run(_cmd("--output-dir", str(out), "--run-name", "ref"), env=_env(),
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out / "ref"
+
+
+def test_smoke_run_writes_every_artefact(reference_run):
+    run = reference_run
+    for name in ("config.json", "metrics.csv", "eval.json", "report.md", "checkpoints/latest.pt",
+                 "plots/learning_curves.png", "plots/constraints.png", "plots/reward_terms.png"):  # fmt: skip
+        assert (run / name).is_file() and (run / name).stat().st_size > 0, name
+    cfg = json.loads((run / "config.json").read_text())
+    assert (
+        cfg["seed"] == 0 and cfg["config"]["algorithm"] == "ipo-trpo" and cfg["versions"]["torchrl"]
+    )
+    assert "git_commit" in cfg
+    rows = _rows(run)
+    assert len(rows) == 6 and int(rows[-1]["env_steps"]) == 64 * 16 * 6
+    report = (run / "report.md").read_text()
+    for needle in (
+        "| joint_position |",
+        "| foot_height |",
+        "| symmetry |",
+        "tracking error",
+        "traversability",
+    ):
+        assert needle in report, needle
+    assert ("video.mp4" in report and (run / "video.mp4").is_file()) or "no video" in report
+
+
+def test_sigkill_then_resume_equals_the_uninterrupted_run(reference_run, tmp_path):
+    cmd = _cmd("--output-dir", str(tmp_path), "--run-name", "killed")
+    run = tmp_path / "killed"
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    # kill after the iteration-2 checkpoint, while iteration 3 or later runs
+    while time.time() < deadline and proc.poll() is None:
+        if (
+            (run / "checkpoints" / "latest.pt").exists()
+            and (run / "metrics.csv").exists()
+            and len(_rows(run)) >= 3
+        ):
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the smoke run finished before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert len(_rows(run)) < 6 and not (run / "eval.json").exists()
+    res = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run)], env=_env(),
+                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "resumed" in res.stdout
+    _assert_same_metrics(reference_run, run)
+
+
+def test_corrupt_checkpoint_gives_a_clear_error(reference_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "copy"
+    shutil.copytree(reference_run, run)
+    ck = run / "checkpoints" / "latest.pt"
+    ck.write_bytes(ck.read_bytes()[: ck.stat().st_size // 3])
+    res = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run)], env=_env(),
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert res.returncode != 0
+    assert "corrupt or truncated" in res.stderr and "Traceback" not in res.stderr, res.stderr[
+        -2000:
+    ]
