@@ -1,0 +1,106 @@
+"""Evaluate a teacher or student run: N deterministic episodes → report card, plots, video.
+
+    python recipes/evaluate.py RUN_DIR                     # 64 envs × 10 s, the paper's metric
+    python recipes/evaluate.py RUN_DIR --num-envs 128 --seconds 20 --seed 3 --no-video
+
+Reads ``RUN_DIR/config.json`` (a teacher run of ``ipo_teacher.py`` or a student run of
+``student.py``) and ``RUN_DIR/checkpoints/latest.pt``; writes ``RUN_DIR/evaluation/`` with
+``eval.json``, ``report.md`` (constraint table) and ``plots/`` (from the run's metrics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+if "MUJOCO_GL" not in os.environ:  # see ipo_teacher.py
+    import ctypes.util
+
+    os.environ["MUJOCO_GL"] = "osmesa" if ctypes.util.find_library("OSMesa") else "disable"
+
+import torch  # noqa: E402
+from torchrl.envs import InitTracker  # noqa: E402
+
+import envs  # noqa: E402
+from envs.evaluation import evaluate_policy  # noqa: E402
+from envs.report import write_report  # noqa: E402
+from ipo_teacher import TeacherConfig, make_agent, make_env  # noqa: E402
+from student import StudentConfig, _RecurrentPolicy, load_teacher, make_student  # noqa: E402
+from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
+from torchrl_cmdp.runs import MetricsLog, RunFolder  # noqa: E402
+
+
+def load_run(run_dir: Path):
+    """``(kind, teacher_config, actor, run_config)`` of a run folder (kind: teacher | student)."""
+    saved = json.loads((run_dir / "config.json").read_text())["config"]
+    fix = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
+    if "teacher_run" in saved:
+        scfg = StudentConfig(**fix(saved))
+        tcfg, _ = load_teacher(Path(scfg.teacher_run))
+        core = make_env(tcfg, 1, 0).base_env.core
+        actor = make_student(tcfg, core, scfg)
+        actor.load_state_dict(
+            load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["student"])["student"]
+        )
+        return "student", tcfg, actor.eval(), scfg
+    tcfg = TeacherConfig(**fix(saved))
+    actor, _, _ = make_agent(tcfg, make_env(tcfg, 1, 0).base_env.core)
+    actor.load_state_dict(
+        load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])["actor"]
+    )
+    return "teacher", tcfg, actor.eval(), tcfg
+
+
+def main(argv: list[str] | None = None) -> Path:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path, help="a teacher or student run folder")
+    p.add_argument(
+        "--num-envs", type=int, default=64, help="evaluation envs (episodes run in parallel)"
+    )
+    p.add_argument("--seconds", type=float, default=10.0, help="episode length (s)")
+    p.add_argument(
+        "--seed", type=int, default=None, help="evaluation seed (default: the run's seed + 1000)"
+    )
+    p.add_argument("--no-video", action="store_true", help="skip the video")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    kind, tcfg, actor, rcfg = load_run(args.run_dir)
+    base_cfg = make_env(tcfg, 1, 0).base_env.config
+    seed = tcfg.seed + 1000 if args.seed is None else args.seed
+    symmetry = None
+    extra = ()
+    if kind == "teacher" and tcfg.symmetry:
+        symmetry = envs.symmetry_constraint(make_env(tcfg, 1, 0).base_env.core)
+    if kind == "student":
+        extra = (InitTracker(), actor.make_tensordict_primer())
+    result = evaluate_policy(actor, base_cfg, num_envs=args.num_envs, seconds=args.seconds, seed=seed,
+                             limits=tcfg.limits, symmetry=symmetry, env_transforms=extra)  # fmt: skip
+    out = RunFolder(args.run_dir / "evaluation")
+    out.plots.mkdir(parents=True, exist_ok=True)
+    (out.path / "eval.json").write_text(
+        json.dumps({"kind": kind, "seed": seed, **result}, indent=2)
+    )
+    constraints = envs.paper_constraints(tcfg.robot, **tcfg.limits)
+    import dataclasses
+
+    report_cfg = dataclasses.replace(tcfg, seed=getattr(rcfg, "seed", tcfg.seed), eval_envs=args.num_envs,
+                                     eval_seconds=args.seconds,
+                                     algorithm=tcfg.algorithm if kind == "teacher" else "distillation")  # fmt: skip
+    video_actor = (
+        None if args.no_video else (actor if kind == "teacher" else _RecurrentPolicy(actor))
+    )
+    report = write_report(out, report_cfg, constraints, result,
+                          MetricsLog(args.run_dir / "metrics.csv", torchrl_loggers=False),
+                          actor=video_actor, env_config=base_cfg, title=f"{kind.capitalize()} evaluation",
+                          symmetry_limit=0.1 if symmetry is not None else None)  # fmt: skip
+    print(f"{kind} {args.run_dir}: tracking error {result['tracking_error']:.4f}; report {report}")
+    return report
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except (CheckpointError, FileNotFoundError) as err:
+        raise SystemExit(f"error: {err}") from None

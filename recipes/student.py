@@ -1,0 +1,308 @@
+"""Distil a teacher run into a blind GRU student (observations only), DAgger-style.
+
+The student (GRU encoder over o_t → predicted latent l̄_t, MLP actor on [o_t, l̄_t]) acts in the
+env while the teacher, which sees the privileged state, labels every visited state with its
+mean action ā and latent l. Loss (paper): ‖ā − a‖² + ‖l̄ − l‖², by truncated back-propagation
+through time over each collected chunk. Early iterations mix in the teacher's actions (each env
+follows the teacher with probability β, decaying linearly to 0) so the student first sees the
+states of a walking robot.
+
+    python recipes/student.py benchmarks/results/teacher_default/seed0
+    python recipes/student.py TEACHER_RUN --preset smoke
+    python recipes/student.py --resume runs/student_go1_s0_...
+
+The run folder mirrors the teacher's (config.json, metrics.csv, checkpoints/latest.pt, plots/,
+report.md with the same constraint table) and adds the teacher's evaluation for comparison.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+if "MUJOCO_GL" not in os.environ:  # see ipo_teacher.py
+    import ctypes.util
+
+    os.environ["MUJOCO_GL"] = "osmesa" if ctypes.util.find_library("OSMesa") else "disable"
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torchrl.envs import InitTracker  # noqa: E402
+from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
+from torchrl.modules import set_recurrent_mode  # noqa: E402
+from tqdm import tqdm  # noqa: E402
+
+import envs  # noqa: E402
+from envs.evaluation import evaluate_policy  # noqa: E402
+from envs.report import write_report  # noqa: E402
+from ipo_teacher import TeacherConfig, make_agent, make_env, rng_state, set_rng_state  # noqa: E402
+from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_cmdp.modules import StudentActor  # noqa: E402
+from torchrl_cmdp.runs import MetricsLog, RunFolder, parse_config  # noqa: E402
+
+
+@dataclass
+class StudentConfig:
+    """Distillation settings (saved to ``config.json``; each field is a CLI flag)."""
+
+    teacher_run: str = ""
+    """Run folder of the teacher (``recipes/ipo_teacher.py``); also the first positional argument."""
+    seed: int = 0
+    """Seed of torch and the env."""
+    budget_minutes: float = 15.0
+    """Wall-clock budget of distillation; 0 = no limit."""
+    budget_steps: int = 0
+    """Env-step budget; 0 = no limit (the first budget reached ends training)."""
+    num_envs: int = 256
+    """Parallel simulations."""
+    steps_per_iteration: int = 32
+    """Policy steps per env and iteration = the BPTT chunk length."""
+    epochs: int = 4
+    """Passes over each chunk."""
+    num_minibatches: int = 4
+    """Minibatches (of whole env sequences) per pass."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    latent_weight: float = 1.0
+    """Weight of ‖l̄ − l‖² against ‖ā − a‖²."""
+    beta_iterations: int = 30
+    """Iterations over which the teacher-acting probability β decays from 1 to 0."""
+    hidden_size: int = 128
+    """GRU hidden size."""
+    eval_envs: int = 64
+    """Envs of the final deterministic evaluation."""
+    eval_seconds: float = 10.0
+    """Length of the final evaluation (s)."""
+    checkpoint_every: int = 10
+    """Write ``checkpoints/latest.pt`` every this many iterations (and at the end)."""
+    video: bool = True
+    """Render one evaluation episode when a renderer is available."""
+    update_threads: int = 2
+    """Torch threads of the update (collection uses 1)."""
+    output_dir: str = "runs"
+    """Parent folder of the run folder."""
+    run_name: str = ""
+    """Run folder name; empty: ``student_<robot>_s<seed>_<date>``."""
+    preset: str = "default"
+    """``default`` or ``smoke``."""
+
+
+PRESETS: dict[str, dict] = {
+    "default": {},
+    "smoke": dict(
+        budget_minutes=0.0,
+        budget_steps=32 * 16 * 4,
+        num_envs=32,
+        steps_per_iteration=16,
+        epochs=1,
+        beta_iterations=2,
+        eval_envs=8,
+        eval_seconds=1.0,
+        checkpoint_every=2,
+        video=False,
+    ),
+}
+
+
+def load_teacher(run_dir: Path):
+    """The teacher's config and actor from its run folder."""
+    saved = json.loads((run_dir / "config.json").read_text())["config"]
+    tcfg = TeacherConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+    ck = load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])
+    env = make_env(tcfg, 1, 0)
+    actor, _, _ = make_agent(tcfg, env.base_env.core)
+    actor.load_state_dict(ck["actor"])
+    return tcfg, actor.eval()
+
+
+def student_env(tcfg: TeacherConfig, student: StudentActor, num_envs: int, seed: int):
+    env = make_env(tcfg, num_envs, seed)
+    env.append_transform(InitTracker())
+    env.append_transform(student.make_tensordict_primer())
+    return env
+
+
+def make_student(tcfg: TeacherConfig, core, cfg: StudentConfig) -> StudentActor:
+    return StudentActor(
+        core.obs_dim,
+        core.nj,
+        latent_dim=tcfg.latent_dim,
+        hidden_size=cfg.hidden_size,
+        actor_cells=tcfg.actor_cells,
+    )
+
+
+def collect(env, student, teacher, td, steps: int, beta: float, gen: torch.Generator):
+    """Student acts (mean action), teacher labels; each env follows the teacher w.p. ``beta``."""
+    out = []
+    follow = torch.rand(env.batch_size, generator=gen) < beta
+    torch.set_num_threads(1)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(steps):
+            label = teacher(td.select("observation", "privileged"))
+            td = student(td)
+            td["teacher_loc"], td["teacher_latent"] = label["loc"], label["latent"]
+            td["action"] = torch.where(follow[:, None], label["loc"], td["loc"])
+            step_td, td = env.step_and_maybe_reset(td)
+            out.append(step_td)
+    return torch.stack(out, dim=1).contiguous(), td
+
+
+def distillation_loss(student, chunk, latent_weight: float):
+    """‖ā − a‖² + w‖l̄ − l‖² on whole sequences (GRU reset where ``is_init``)."""
+    with set_recurrent_mode(True):
+        out = student(chunk.select("observation", "is_init", "student_hidden_state").clone(False))
+    action = ((out["loc"] - chunk["teacher_loc"]) ** 2).sum(-1).mean()
+    latent = ((out["student_latent"] - chunk["teacher_latent"]) ** 2).sum(-1).mean()
+    return action + latent_weight * latent, action.detach(), latent.detach()
+
+
+def main(argv: list[str] | None = None) -> Path:
+    import sys
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and not argv[0].startswith("-"):  # positional TEACHER_RUN
+        argv = ["--teacher-run", argv[0], *argv[1:]]
+    cfg, resume = parse_config(StudentConfig, PRESETS, argv, description=__doc__)
+    if not cfg.teacher_run:
+        raise SystemExit("usage: student.py TEACHER_RUN [flags] (the teacher's run folder)")
+    tcfg, teacher = load_teacher(Path(cfg.teacher_run))
+    run = RunFolder.open(cfg, resume, default_name=f"student_{tcfg.robot}_s{cfg.seed}")
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+
+    probe = make_env(tcfg, 1, 0).base_env.core
+    student = make_student(tcfg, probe, cfg)
+    env = student_env(tcfg, student, cfg.num_envs, cfg.seed)
+    base = env.base_env
+    opt = torch.optim.Adam(student.parameters(), lr=cfg.lr)
+    constraints = envs.paper_constraints(tcfg.robot, **tcfg.limits)
+    metrics = MetricsLog(run.path / "metrics.csv")
+    it, steps, elapsed = 0, 0, 0.0
+    td = env.reset()
+    if resume:
+        ck = load_checkpoint(run.checkpoint, required=["iteration", "student", "env", "carrier"])
+        student.load_state_dict(ck["student"])
+        opt.load_state_dict(ck["opt"])
+        base.load_state_dict(ck["env"])
+        td = ck["carrier"]
+        set_rng_state(ck["rng"])
+        gen.set_state(ck["gen"])
+        it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]
+        metrics.truncate(it)
+        print(f"resumed {run.path} at iteration {it} ({steps} env steps)")
+
+    def checkpoint() -> None:
+        save_checkpoint(
+            run.checkpoint,
+            {
+                "iteration": it, "steps": steps, "elapsed_s": elapsed,
+                "config": dataclasses.asdict(cfg), "student": student.state_dict(),
+                "opt": opt.state_dict(), "env": base.state_dict(), "carrier": td,
+                "rng": rng_state(), "gen": gen.get_state(),
+            },
+        )  # fmt: skip
+
+    def done() -> bool:
+        return (cfg.budget_steps > 0 and steps >= cfg.budget_steps) or (
+            cfg.budget_minutes > 0 and elapsed >= 60 * cfg.budget_minutes
+        )
+
+    frames = cfg.num_envs * cfg.steps_per_iteration
+    total = cfg.budget_steps if cfg.budget_steps > 0 else round(60 * cfg.budget_minutes)
+    bar = tqdm(total=total, initial=steps if cfg.budget_steps > 0 else round(elapsed),
+               unit="step" if cfg.budget_steps > 0 else "s", dynamic_ncols=True)  # fmt: skip
+    while not done():
+        t0 = time.perf_counter()
+        beta = max(0.0, 1.0 - it / max(1, cfg.beta_iterations))
+        batch, td = collect(env, student, teacher, td, cfg.steps_per_iteration, beta, gen)
+        t1 = time.perf_counter()
+        torch.set_num_threads(cfg.update_threads)
+        for _ in range(cfg.epochs):
+            for idx in torch.randperm(cfg.num_envs, generator=gen).chunk(cfg.num_minibatches):
+                total_loss, a_loss, l_loss = distillation_loss(
+                    student, batch[idx], cfg.latent_weight
+                )
+                opt.zero_grad()
+                total_loss.backward()
+                torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
+                opt.step()
+        t2 = time.perf_counter()
+        it, steps, elapsed = it + 1, steps + frames, elapsed + (t2 - t0)
+        nxt = batch["next"]
+        cost = nxt["cost"].reshape(-1, len(constraints)).mean(0)
+        row = {
+            "iteration": it, "env_steps": steps, "wall_s": elapsed, "steps_per_s": frames / (t2 - t0),
+            "collect_s": t1 - t0, "update_s": t2 - t1, "beta": beta,
+            "loss/action": float(a_loss), "loss/latent": float(l_loss),
+            "reward": float(nxt["reward"].mean()),
+            "tracking_error": float(nxt["signals", "tracking_error"].mean()),
+            **{f"reward/{k}": float(nxt["reward_terms", k].mean()) for k in ("tracking", "torque", "smoothness")},
+            **{f"cost/{n}": c for n, c in zip(constraints.names, cost.tolist())},
+            "falls": float(nxt["terminated"].sum()),
+        }  # fmt: skip
+        metrics.append(row)
+        bar.update(frames if cfg.budget_steps > 0 else round(elapsed) - bar.n)
+        bar.set_postfix(beta=f"{beta:.2f}", a=f"{row['loss/action']:.4f}", l=f"{row['loss/latent']:.4f}",
+                        err=f"{row['tracking_error']:.3f}")  # fmt: skip
+        if it % cfg.checkpoint_every == 0:
+            checkpoint()
+    bar.close()
+    checkpoint()
+
+    torch.set_num_threads(1)
+    extra = lambda: [InitTracker(), student.make_tensordict_primer()]  # noqa: E731
+    final = evaluate_policy(student, base.config, num_envs=cfg.eval_envs, seconds=cfg.eval_seconds,
+                            seed=tcfg.seed + 1000, limits=tcfg.limits, env_transforms=extra())  # fmt: skip
+    symmetry = envs.symmetry_constraint(base.core) if tcfg.symmetry else None
+    teacher_eval = evaluate_policy(teacher, base.config, num_envs=cfg.eval_envs, seconds=cfg.eval_seconds,
+                                   seed=tcfg.seed + 1000, limits=tcfg.limits, symmetry=symmetry)  # fmt: skip
+    final["teacher/tracking_error"] = teacher_eval["tracking_error"]
+    final["tracking_error_ratio"] = final["tracking_error"] / max(
+        teacher_eval["tracking_error"], 1e-9
+    )
+    (run.path / "eval.json").write_text(
+        json.dumps({"student": final, "teacher": teacher_eval}, indent=2)
+    )
+    report_cfg = dataclasses.replace(tcfg, seed=cfg.seed, eval_envs=cfg.eval_envs, eval_seconds=cfg.eval_seconds,
+                                     algorithm=f"distillation of {Path(cfg.teacher_run).name} ({tcfg.algorithm})")  # fmt: skip
+    path = write_report(run, report_cfg, constraints, final, metrics, title="Student",
+                        actor=_RecurrentPolicy(student) if cfg.video else None, env_config=base.config)  # fmt: skip
+    with open(path, "a") as f:
+        f.write(
+            "\n## Student vs teacher (same evaluation)\n\n| | student | teacher | ratio |\n|---|---|---|---|\n"
+            f"| tracking error | {final['tracking_error']:.4f} | {teacher_eval['tracking_error']:.4f} | "
+            f"{final['tracking_error_ratio']:.3f} |\n"
+        )
+    print(f"run folder: {run.path}")
+    return run.path
+
+
+class _RecurrentPolicy:
+    """Student for the one-env video rollout (keeps its own hidden state across calls)."""
+
+    def __init__(self, student: StudentActor) -> None:
+        self.student, self.h = student, None
+
+    def __call__(self, td):
+        n = td.batch_size.numel()
+        if self.h is None:
+            self.h = torch.zeros(n, 1, self.student.module[0].module[0].gru.hidden_size)
+        td = td.clone(False)
+        td["student_hidden_state"] = self.h
+        td["is_init"] = torch.zeros(n, 1, dtype=torch.bool)
+        out = self.student(td)
+        self.h = out["next", "student_hidden_state"]
+        return out
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except (CheckpointError, FileNotFoundError, FileExistsError) as err:
+        raise SystemExit(f"error: {err}") from None
