@@ -21,13 +21,13 @@ if "MUJOCO_GL" not in os.environ:  # see ipo_teacher.py
     os.environ["MUJOCO_GL"] = "osmesa" if ctypes.util.find_library("OSMesa") else "disable"
 
 import torch  # noqa: E402
+from ipo_teacher import TeacherConfig, make_agent, make_env  # noqa: E402
+from student import StudentConfig, _RecurrentPolicy, load_teacher, make_student  # noqa: E402
 from torchrl.envs import InitTracker  # noqa: E402
 
 import envs  # noqa: E402
 from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
-from ipo_teacher import TeacherConfig, make_agent, make_env  # noqa: E402
-from student import StudentConfig, _RecurrentPolicy, load_teacher, make_student  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
 from torchrl_cmdp.runs import MetricsLog, RunFolder  # noqa: E402
 

@@ -16,6 +16,7 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 
 from evaluate import load_run  # noqa: E402
 from ipo_teacher import make_env  # noqa: E402
+
 from torchrl_cmdp.export import StudentPolicy, TeacherPolicy, export_policy  # noqa: E402
 
 

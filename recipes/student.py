@@ -31,6 +31,7 @@ if "MUJOCO_GL" not in os.environ:  # see ipo_teacher.py
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from ipo_teacher import TeacherConfig, make_agent, make_env, rng_state, set_rng_state  # noqa: E402
 from torchrl.envs import InitTracker  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from torchrl.modules import set_recurrent_mode  # noqa: E402
@@ -39,7 +40,6 @@ from tqdm import tqdm  # noqa: E402
 import envs  # noqa: E402
 from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
-from ipo_teacher import TeacherConfig, make_agent, make_env, rng_state, set_rng_state  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.modules import StudentActor  # noqa: E402
 from torchrl_cmdp.runs import MetricsLog, RunFolder, parse_config  # noqa: E402

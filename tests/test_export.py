@@ -10,12 +10,12 @@ from torchrl_cmdp.modules import StudentActor, TeacherActor
 
 pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")
-O, P, A, H = 20, 9, 6, 16
+OBS, PRIV, ACT, HID = 20, 9, 6, 16
 
 
 def _teacher():
     torch.manual_seed(0)
-    actor = TeacherActor(O, P, A, actor_cells=[32, 16], encoder_cells=[16], latent_dim=4)
+    actor = TeacherActor(OBS, PRIV, ACT, actor_cells=[32, 16], encoder_cells=[16], latent_dim=4)
     for p in actor.parameters():  # not the near-zero initial last layer: outputs must vary
         p.data.normal_(0, 0.3)
     return actor
@@ -23,7 +23,7 @@ def _teacher():
 
 def _student():
     torch.manual_seed(1)
-    actor = StudentActor(O, A, latent_dim=4, hidden_size=H, actor_cells=[32])
+    actor = StudentActor(OBS, ACT, latent_dim=4, hidden_size=HID, actor_cells=[32])
     for p in actor.parameters():
         p.data.normal_(0, 0.3)
     return actor
@@ -31,16 +31,16 @@ def _student():
 
 def test_teacher_policy_is_the_actor_mean_and_exports_match(tmp_path):
     actor = _teacher()
-    obs, priv = torch.randn(7, O), torch.randn(7, P)
+    obs, priv = torch.randn(7, OBS), torch.randn(7, PRIV)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         ref = actor(TensorDict({"observation": obs, "privileged": priv}, [7]))["action"]
     policy = TeacherPolicy(actor)
     torch.testing.assert_close(policy(obs, priv), ref)
-    paths = export_policy(policy, tmp_path / "teacher", obs_dim=O, privileged_dim=P)
+    paths = export_policy(policy, tmp_path / "teacher", obs_dim=OBS, privileged_dim=PRIV)
     ts = torch.jit.load(str(paths["torchscript"]))
     sess = ort.InferenceSession(str(paths["onnx"]))
     for batch in (1, 7, 33):  # the batch dimension is dynamic
-        o, p = torch.randn(batch, O), torch.randn(batch, P)
+        o, p = torch.randn(batch, OBS), torch.randn(batch, PRIV)
         want = policy(o, p)
         assert float((ts(o, p) - want).abs().max()) <= 1e-5
         got = sess.run(None, {"observation": o.numpy(), "privileged": p.numpy()})[0]
@@ -51,9 +51,9 @@ def test_student_policy_steps_like_the_recurrent_actor_and_exports_match(tmp_pat
     actor = _student()
     policy = StudentPolicy(actor)
     B, T = 3, 5
-    obs = torch.randn(T, B, O)
-    h_td = torch.zeros(B, 1, H)
-    h_pol = torch.zeros(B, 1, H)
+    obs = torch.randn(T, B, OBS)
+    h_td = torch.zeros(B, 1, HID)
+    h_pol = torch.zeros(B, 1, HID)
     for t in range(T):  # the exported step = the torchrl actor in deterministic mode
         td = TensorDict(
             {
@@ -69,10 +69,10 @@ def test_student_policy_steps_like_the_recurrent_actor_and_exports_match(tmp_pat
         torch.testing.assert_close(loc, out["action"], atol=1e-6, rtol=1e-6)
         h_td = out["next", "student_hidden_state"]
         torch.testing.assert_close(h_pol, h_td, atol=1e-6, rtol=1e-6)
-    paths = export_policy(policy, tmp_path / "student", obs_dim=O)
+    paths = export_policy(policy, tmp_path / "student", obs_dim=OBS)
     ts = torch.jit.load(str(paths["torchscript"]))
     sess = ort.InferenceSession(str(paths["onnx"]))
-    o, h = torch.randn(9, O), torch.randn(9, 1, H)
+    o, h = torch.randn(9, OBS), torch.randn(9, 1, HID)
     want_a, want_h = policy(o, h)
     got_a, got_h = ts(o, h)
     assert (
