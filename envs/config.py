@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+from envs.randomization import DomainRandomization
+
 #: Paper's torque coefficients k̂_τ per robot class (Kim et al., reward table). The biped uses
 #: Atlas's value scaled to its mass class (estimate).
 TORQUE_COEFFICIENTS: dict[str, float] = {
@@ -92,6 +94,9 @@ class LocomotionConfig:
     """Keyword arguments of ``envs.robots.build_mjcf`` for the contact solver; empty: its defaults
     (elliptic cone, impratio 100, 100/50 iterations — no slower here than the pyramidal default
     in ``benchmarks/env_throughput.py``, and feet do not creep while standing)."""
+    randomization: DomainRandomization = field(default_factory=DomainRandomization)
+    """Domain randomisation (``envs.randomization``); everything off by default,
+    ``DomainRandomization.paper()`` turns all six properties on."""
     seed: int = 0
     """Seed of commands, resets and initial noise."""
 
@@ -154,6 +159,14 @@ class LocomotionConfig:
             )
         if self.height_scan_points < 1:
             raise bad("height_scan_points", f"must be ≥ 1, got {self.height_scan_points}")
+        if isinstance(self.randomization, dict):  # from a JSON config
+            self.randomization = DomainRandomization(**self.randomization)
+        if not isinstance(self.randomization, DomainRandomization):
+            raise bad(
+                "randomization",
+                f"must be a DomainRandomization, got {type(self.randomization).__name__}",
+            )
+        self.randomization.validate()
         return self
 
     def to_dict(self) -> dict:

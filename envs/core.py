@@ -28,6 +28,7 @@ from envs.robots import (
     home_qpos,
     sensor_slices,
 )
+from envs.randomization import OBSERVATION_NOISE, Randomizer
 from envs.terrain import TERRAINS, HeightField, add_hfield, generate, grid_shape, tile_maps
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -158,6 +159,10 @@ class LocomotionCore:
         mujoco.mj_forward(m, d)
         self._home_state = np.zeros(self.nstate)
         mujoco.mj_getState(m, d, self._home_state, _FULL)
+        # domain randomisation: per-env models (model-level properties) and the values applied
+        self._dr = Randomizer(config.randomization, self)
+        self.randomization = self._dr.nominal.copy()
+        self._obs_noise = self._observation_noise_scale()
         self._qpos0 = 1  # FULLPHYSICS: [time, qpos, qvel, act, ...]
 
         # --- dynamic state
@@ -175,6 +180,8 @@ class LocomotionCore:
         self.air_time = np.zeros((N, self.nl))
         self.swing_max = np.zeros((N, self.nl))
         self.clearance = np.zeros((N, self.nl))
+        lat = config.randomization.latency_steps
+        self.target_queue = np.tile(self.q_nominal, (N, (int(lat[1]) if lat else 0) + 1, 1))
         self.instability_count = 0
         self._last_obs: dict[str, np.ndarray] | None = None
         self._last_step: dict | None = None  # reward and signals of the last step
@@ -188,7 +195,7 @@ class LocomotionCore:
     DYNAMIC_STATE = (
         "state", "sensordata", "command", "episode_time", "step_count", "next_resample",
         "err_hist", "q_des_hist", "action_hist", "air_time", "swing_max", "clearance",
-        "instability_count", "_last_obs", "_last_step",
+        "instability_count", "_last_obs", "_last_step", "randomization", "target_queue",
     )  # fmt: skip
 
     def state_dict(self) -> dict:
@@ -211,6 +218,7 @@ class LocomotionCore:
         for k in self.DYNAMIC_STATE:
             setattr(self, k, copy.deepcopy(state[k]))
         self.rng.bit_generator.state = copy.deepcopy(state["rng"])
+        self._dr.apply(self.randomization, np.arange(self.N))  # the models follow the values
 
     # ------------------------------------------------------------------ layout
     def _history_steps(self) -> list[int]:
@@ -218,6 +226,22 @@ class LocomotionCore:
         # the nearest whole policy steps (at least one step apart).
         k = max(1, round(0.02 / self.cfg.policy_dt))
         return [k, 2 * k, 3 * k]
+
+    def _observation_noise_scale(self) -> np.ndarray:
+        """Half-width of the uniform noise on each element of o_t (layout of :meth:`_observe`)."""
+        lvl, nz, nj = self.cfg.randomization.observation_noise, OBSERVATION_NOISE, self.nj
+        err = np.concatenate([np.full(nj, nz["joint_pos"]), np.full(nj, nz["joint_vel"])])
+        parts = [
+            np.zeros(3),  # command
+            np.full(3, nz["gravity"]),
+            np.full(3, nz["ang_vel"]),
+            np.full(nj, nz["joint_pos"]),
+            np.full(nj, nz["joint_vel"]),
+            np.tile(err, len(self._history_steps())),
+            np.zeros(2 * nj),  # the policy's own past actions are exact
+            np.zeros(2 * self.nl),  # phase clock
+        ]
+        return lvl * np.concatenate(parts)
 
     def _dims(self) -> tuple[int, int]:
         obs = 3 + 3 + 3 + 2 * self.nj + 3 * 2 * self.nj + 2 * self.nj + 2 * self.nl
@@ -292,6 +316,8 @@ class LocomotionCore:
             self.air_time[idx] = 0.0
             self.swing_max[idx] = 0.0
             self.clearance[idx] = 0.0
+            self.target_queue[idx] = q[:, None, :]
+            self._dr.sample(self.randomization, idx, self.rng)  # no draw when everything is off
             self.sensordata[idx] = self._sense(idx)
         if mask is None or self._last_obs is None:
             self._last_obs = self._observe()
@@ -316,11 +342,13 @@ class LocomotionCore:
         """
         d = self._datas[0]
         out = np.zeros((idx.size, self.model.nsensordata))
+        models = self._dr.models
         for k, i in enumerate(idx):
-            mujoco.mj_setState(self.model, d, self.state[i], _FULL)
+            m = self.model if models is None else models[i]
+            mujoco.mj_setState(m, d, self.state[i], _FULL)
             d.sensordata[:] = 0.0
-            mujoco.mj_fwdPosition(self.model, d)
-            mujoco.mj_sensorPos(self.model, d)
+            mujoco.mj_fwdPosition(m, d)
+            mujoco.mj_sensorPos(m, d)
             out[k] = d.sensordata
         return out
 
@@ -334,14 +362,21 @@ class LocomotionCore:
         )
         a = np.nan_to_num(a)
         q_des = self.q_nominal + cfg.action_scale * a
+        # Control latency: env i applies the target chosen randomization.latency[i] steps ago.
+        if self.target_queue.shape[1] > 1:
+            self.target_queue = np.roll(self.target_queue, 1, axis=1)
+            self.target_queue[:, 0] = q_des
+            applied = self.target_queue[np.arange(N), self.randomization.latency]
+        else:
+            applied = q_des
         ctrl = np.empty((N, cfg.decimation, self.model.nu))
-        ctrl[:, :, self._act_order] = q_des[:, None, :]
+        ctrl[:, :, self._act_order] = applied[:, None, :]
         t_prev = self.state[:, 0].copy()
         bad_before = ~np.isfinite(self.state).all(1)
         self.state[bad_before] = self._home_state  # never feed NaN to the simulator
         start_state = self.state.copy()  # the PD law of substep 0 acts on this state
         states, sens = self._rollout.rollout(
-            self.model,
+            self.model if self._dr.models is None else self._dr.models,
             self._datas,
             self.state,
             ctrl,
@@ -365,7 +400,7 @@ class LocomotionCore:
         self.state[instab] = self._home_state
         self.sensordata = sens[:, -1].copy()
 
-        out = self._task_step(q_des, a, start_state, states, sens)
+        out = self._task_step(q_des, a, start_state, states, sens, applied)
         out["instability"] = instab
         out["terminated"] = out["terminated"] & ~instab
         out["truncated"] = out["truncated"] | instab
@@ -398,7 +433,7 @@ class LocomotionCore:
         self._last_obs = {"observation": out["observation"], "privileged": out["privileged"]}
         return out
 
-    def _task_step(self, q_des, a, start_state, states, sens) -> dict:
+    def _task_step(self, q_des, a, start_state, states, sens, applied=None) -> dict:
         cfg = self.cfg
         dt = cfg.policy_dt
         nq = self.model.nq
@@ -408,8 +443,9 @@ class LocomotionCore:
         # the actuator's ctrlrange: that is the torque the robot actually gets.
         q_pre = np.concatenate([start_state[:, None, 1 + self._qpos_adr], q_sub[:, :-1]], 1)
         dq_pre = np.concatenate([start_state[:, None, 1 + nq + self._qvel_adr], dq_sub[:, :-1]], 1)
-        target = np.clip(q_des, self._ctrl_low, self._ctrl_high)
-        tau_demand = self.kp * (target[:, None] - q_pre) - self.kd * dq_pre  # [N, dec, nj]
+        target = np.clip(q_des if applied is None else applied, self._ctrl_low, self._ctrl_high)
+        kp, kd = self.randomization.kp[:, None], self.randomization.kd[:, None]
+        tau_demand = kp * (target[:, None] - q_pre) - kd * dq_pre  # [N, dec, nj]
         tau = np.clip(tau_demand, -self.torque_limits, self.torque_limits)
         q, dq = q_sub[:, -1], dq_sub[:, -1]
         s = sens[:, -1]
@@ -570,11 +606,13 @@ class LocomotionCore:
             ],
             -1,
         )
+        if self.cfg.randomization.observation_noise > 0:
+            observation = observation + self.rng.uniform(-1, 1, observation.shape) * self._obs_noise
         scan_xy = foot_pos[:, :, None, :2] + self._scan_offsets  # [n, L, P, 2]
         scan = (foot_pos[:, :, None, 2] - self.terrain_height(scan_xy)).reshape(n, -1)
         privileged = np.concatenate(
             [
-                np.full((n, 1), self.model.geom_friction[self._floor, 0]),
+                self.randomization.ground_friction[r][:, None],
                 base_height[:, None],
                 lin_vel_b,
                 body_contact.astype(np.float64),

@@ -172,6 +172,19 @@ class LeggedLocomotion(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.core.rng = np.random.default_rng(seed)
 
+    @property
+    def randomization(self) -> TensorDict:
+        """The domain-randomisation values each env uses now (``[N, ...]``; nominal where off)."""
+        r = self.core.randomization
+        return TensorDict(
+            {
+                k: torch.as_tensor(np.asarray(getattr(r, k)))
+                for k in ("friction_loss", "damping", "kp", "kd", "foot_offset", "foot_radius",
+                          "ground_friction", "latency")
+            },
+            batch_size=[self.core.N],
+        )  # fmt: skip
+
     def state_dict(self) -> dict:
         """The simulations' dynamic state (for checkpoints: a resumed run continues exactly)."""
         return self.core.state_dict()

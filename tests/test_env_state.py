@@ -1,5 +1,7 @@
 """The env's dynamic state round-trips: a restored env continues bit for bit."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -24,7 +26,7 @@ def test_restored_core_continues_identically():
     actions = rng.normal(0, 0.5, (15, 4, core.nj))
     ref = _run(core, actions)
 
-    other = envs.LocomotionCore(envs.LocomotionConfig(num_envs=4, seed=99))
+    other = envs.LocomotionCore(replace(cfg, seed=99))  # same task, another seed
     other.reset()
     other.load_state_dict(snap)
     got = _run(other, actions)
