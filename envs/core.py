@@ -20,6 +20,7 @@ import numpy as np
 from mujoco import rollout
 
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
+from envs.randomization import OBSERVATION_NOISE, Randomizer
 from envs.robots import (
     FLOOR_GEOM,
     build_mjcf,
@@ -28,7 +29,6 @@ from envs.robots import (
     home_qpos,
     sensor_slices,
 )
-from envs.randomization import OBSERVATION_NOISE, Randomizer
 from envs.terrain import TERRAINS, HeightField, add_hfield, generate, grid_shape, tile_maps
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS

@@ -152,8 +152,9 @@ def test_state_roundtrip_with_randomisation_restores_models():
     dr = DomainRandomization.paper()
     core = _core(dr)
     snap = core.state_dict()
-    other = _core(DomainRandomization.paper())
-    other.cfg  # same config shape, other seed draws would differ:
+    other = envs.LocomotionCore(envs.LocomotionConfig(num_envs=N, seed=77, randomization=dr))
+    other.reset()  # another seed: other gains and frictions until the state is loaded
+    assert not np.array_equal(other.randomization.kp, core.randomization.kp)
     other.load_state_dict(snap)
     for i in range(N):
         np.testing.assert_array_equal(
