@@ -80,6 +80,15 @@ class LocomotionConfig:
     """Difficulty stage of the generated tiles (0 = flat, up to ``terrain_n_stages − 1``)."""
     terrain_n_stages: int = 10
     """Number of stages each terrain parameter range is split into."""
+    terrain_curriculum: str = "off"
+    """``"off"``: every tile at ``terrain_stage``; ``"curriculum"``: at each reset env i's tile is
+    regenerated at a stage drawn uniformly in [0, N_max] of a type drawn uniformly, and N_max rises
+    with the traversability at the cap (``envs.terrain.TerrainCurriculum``); ``"uniform"``: stages
+    uniform over all stages (student)."""
+    curriculum_threshold: float = 0.8
+    """A cap rises when the mean traversability of the window at the cap exceeds this."""
+    curriculum_window: int = 20
+    """Episodes at the cap per type averaged for a decision."""
     height_scan_radius: float = 0.08
     """Radius of the height-scan circle around each foot (m)."""
     height_scan_points: int = 8
@@ -157,6 +166,19 @@ class LocomotionConfig:
                 "terrain_stage",
                 f"must lie in [0, {self.terrain_n_stages - 1}], got {self.terrain_stage}",
             )
+        if self.terrain_curriculum not in ("off", "curriculum", "uniform"):
+            raise bad(
+                "terrain_curriculum",
+                f"must be 'off', 'curriculum' or 'uniform', got {self.terrain_curriculum!r}",
+            )
+        if self.terrain_curriculum != "off" and self.terrain == "flat":
+            raise bad("terrain_curriculum", "needs a generated terrain (terrain='mixed' or a type)")
+        if not 0 <= self.curriculum_threshold <= 1:
+            raise bad(
+                "curriculum_threshold", f"must lie in [0, 1], got {self.curriculum_threshold}"
+            )
+        if self.curriculum_window < 1:
+            raise bad("curriculum_window", f"must be ≥ 1, got {self.curriculum_window}")
         if self.height_scan_points < 1:
             raise bad("height_scan_points", f"must be ≥ 1, got {self.height_scan_points}")
         if isinstance(self.randomization, dict):  # from a JSON config

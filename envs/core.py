@@ -29,7 +29,16 @@ from envs.robots import (
     home_qpos,
     sensor_slices,
 )
-from envs.terrain import TERRAINS, HeightField, add_hfield, generate, grid_shape, tile_maps
+from envs.terrain import (
+    TERRAINS,
+    HeightField,
+    TerrainCurriculum,
+    add_hfield,
+    generate,
+    grid_shape,
+    tile_maps,
+    write_tile,
+)
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -77,7 +86,13 @@ class LocomotionCore:
         if self.terrain is not None:
             # the height field takes the floor's name: friction, contact sensors and the
             # privileged state treat it as the ground
-            add_hfield(mj_spec, self.terrain, name=FLOOR_GEOM, friction=config.ground_friction)
+            add_hfield(
+                mj_spec,
+                self.terrain,
+                name=FLOOR_GEOM,
+                friction=config.ground_friction,
+                z_range=self._terrain_z_range,
+            )
             mj_spec.worldbody.add_light(pos=[0, 0, 5], dir=[0, 0, -1])
         self._contact_geoms = _contact_sensor_geoms(mj_spec, set(self.spec.foot_geom_names))
         self.model = mj_spec.compile()
@@ -196,12 +211,14 @@ class LocomotionCore:
         "state", "sensordata", "command", "episode_time", "step_count", "next_resample",
         "err_hist", "q_des_hist", "action_hist", "air_time", "swing_max", "clearance",
         "instability_count", "_last_obs", "_last_step", "randomization", "target_queue",
+        "tile_type", "tile_stage", "tile_episode", "trav_sum", "trav_count",
     )  # fmt: skip
 
     def state_dict(self) -> dict:
         """Everything needed to continue these N simulations bit for bit (incl. the RNG)."""
         out = {k: copy.deepcopy(getattr(self, k)) for k in self.DYNAMIC_STATE}
         out["rng"] = copy.deepcopy(self.rng.bit_generator.state)
+        out["curriculum"] = self.curriculum.state_dict() if self.curriculum is not None else None
         out["shape"] = (self.N, self.nstate)
         return out
 
@@ -219,6 +236,9 @@ class LocomotionCore:
             setattr(self, k, copy.deepcopy(state[k]))
         self.rng.bit_generator.state = copy.deepcopy(state["rng"])
         self._dr.apply(self.randomization, np.arange(self.N))  # the models follow the values
+        if self.curriculum is not None:
+            self.curriculum.load_state_dict(state["curriculum"])
+            self._write_tiles(np.arange(self.N))  # tiles are rebuilt from (type, stage, episode)
 
     # ------------------------------------------------------------------ layout
     def _history_steps(self) -> list[int]:
@@ -256,28 +276,85 @@ class LocomotionCore:
         return obs, priv
 
     # ------------------------------------------------------------------ terrain
-    @staticmethod
-    def _make_terrain(config: LocomotionConfig) -> tuple[HeightField | None, np.ndarray | None]:
+    _TILE_RES, _TILE_SIZE = 0.05, 8.0
+
+    def _make_terrain(
+        self, config: LocomotionConfig
+    ) -> tuple[HeightField | None, np.ndarray | None]:
         """One generated tile per env (``None`` for the flat plane) and each env's spawn xy."""
+        N = config.num_envs
+        self.terrain_types = sorted(TERRAINS) if config.terrain == "mixed" else [config.terrain]
+        self.curriculum = None
+        self.tile_type = np.arange(N) % len(self.terrain_types)
+        self.tile_stage = np.full(N, config.terrain_stage, dtype=np.int64)
+        self.tile_episode = np.zeros(N, dtype=np.int64)
+        self.trav_sum, self.trav_count = np.zeros(N), np.zeros(N, dtype=np.int64)
+        self._terrain_z_range = None
         if config.terrain == "flat":
             return None, None
-        rng = np.random.default_rng(config.seed + 7919)  # terrain has its own stream
-        types = sorted(TERRAINS) if config.terrain == "mixed" else [config.terrain]
-        res = 0.05
-        shape = grid_shape((8.0, 8.0), res)
-        maps = [
-            generate(
-                types[k % len(types)],
-                config.terrain_stage,
-                config.terrain_n_stages,
-                shape=shape,
-                resolution=res,
-                rng=rng,
+        res = self._TILE_RES
+        shape = grid_shape((self._TILE_SIZE, self._TILE_SIZE), res)
+        if config.terrain_curriculum == "off":
+            rng = np.random.default_rng(config.seed + 7919)  # terrain has its own stream
+            maps = [
+                generate(self.terrain_types[self.tile_type[k]], config.terrain_stage,
+                         config.terrain_n_stages, shape=shape, resolution=res, rng=rng)
+                for k in range(N)
+            ]  # fmt: skip
+        else:
+            self.curriculum = TerrainCurriculum(
+                self.terrain_types,
+                n_stages=config.terrain_n_stages,
+                threshold=config.curriculum_threshold,
+                window=config.curriculum_window,
+                uniform=config.terrain_curriculum == "uniform",
             )
-            for k in range(config.num_envs)
-        ]
+            self.tile_stage[:] = 0
+            maps = [np.zeros(shape) for _ in range(N)]  # stage 0 is flat; drawn at each reset
+            # the asset's fixed height range: the hardest stage of each type, with 25 % room
+            probe = [
+                generate(t, config.terrain_n_stages - 1, config.terrain_n_stages, shape=shape,
+                         resolution=res, rng=np.random.default_rng(s))
+                for t in self.terrain_types for s in range(3)
+            ]  # fmt: skip
+            lo, hi = min(float(m.min()) for m in probe), max(float(m.max()) for m in probe)
+            pad = 0.25 * max(hi - lo, 0.1)
+            self._terrain_z_range = (lo - pad, hi + pad)
         tiles = tile_maps(maps, res)
+        self._tile_cols = int(np.ceil(np.sqrt(N)))
         return tiles.field, np.asarray(tiles.centers, dtype=np.float64)
+
+    def _tile_map(self, k: int) -> np.ndarray:
+        """Env k's tile for its current (type, stage, episode): a pure function of them and the
+        seed, so a checkpoint needs only those three numbers per env."""
+        cfg = self.cfg
+        rng = np.random.default_rng([cfg.seed, 7919, k, int(self.tile_episode[k])])
+        shape = grid_shape((self._TILE_SIZE, self._TILE_SIZE), self._TILE_RES)
+        return generate(self.terrain_types[self.tile_type[k]], int(self.tile_stage[k]),
+                        cfg.terrain_n_stages, shape=shape, resolution=self._TILE_RES, rng=rng)  # fmt: skip
+
+    def _write_tiles(self, idx: np.ndarray) -> None:
+        hid = int(self.model.geom_dataid[self._floor])
+        models = self._dr.models if getattr(self, "_dr", None) is not None else None
+        for k in idx:
+            col, row = int(k) % self._tile_cols, int(k) // self._tile_cols
+            m = self.model if models is None else models[k]
+            write_tile(
+                m, hid, self.terrain, self._tile_map(int(k)), col, row, self._terrain_z_range
+            )
+
+    def _curriculum_reset(self, idx: np.ndarray) -> None:
+        """Reports the finished episodes of ``idx`` to the curriculum, then draws and builds
+        their next tiles."""
+        done = idx[self.trav_count[idx] > 0]
+        if done.size:
+            score = np.clip(self.trav_sum[done] / self.trav_count[done], 0.0, 1.0)
+            self.curriculum.update(self.tile_type[done], self.tile_stage[done], score)
+        self.trav_sum[idx], self.trav_count[idx] = 0.0, 0
+        kind, stage = self.curriculum.sample(idx.size, self.rng)
+        self.tile_type[idx], self.tile_stage[idx] = kind, stage
+        self.tile_episode[idx] += 1
+        self._write_tiles(idx)
 
     def terrain_height(self, xy: np.ndarray) -> np.ndarray:
         """Terrain height at world ``xy`` points ``[..., 2]`` (MuJoCo's own surface)."""
@@ -291,6 +368,8 @@ class LocomotionCore:
         idx = np.arange(self.N) if mask is None else np.flatnonzero(mask)
         if idx.size:
             n = idx.size
+            if self.curriculum is not None:
+                self._curriculum_reset(idx)
             st = np.tile(self._home_state, (n, 1))
             q = self.q_nominal + self.rng.uniform(-1, 1, (n, self.nj)) * self.cfg.init_noise
             q = np.clip(q, *np.asarray(self.spec.joint_ranges, float).T)
@@ -484,6 +563,13 @@ class LocomotionCore:
         body_contact = (contact_sub.any(1) @ self._geom_to_body) > 0
 
         # --- rewards
+        # traversability (Lee et al. 2020): progress along the commanded direction / command
+        c_xy = self.command[:, :2]
+        speed2 = (c_xy**2).sum(1)
+        moving = speed2 >= 0.01  # ‖c_xy‖ ≥ 0.1 m/s: a direction to progress along
+        progress = np.clip((lin_vel_b[:, :2] * c_xy).sum(1) / np.maximum(speed2, 1e-12), 0, 1)
+        self.trav_sum += np.where(moving, progress, 0.0)
+        self.trav_count += moving
         err_xy = ((self.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
         err_wz = (self.command[:, 2] - ang_vel_b[:, 2]) ** 2
         if cfg.tracking_kernel == "l2":

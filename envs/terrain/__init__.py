@@ -25,7 +25,7 @@ from envs.terrain.generators import (
     stairs,
     steps,
 )
-from envs.terrain.heightfield import HeightField, Tiles, add_hfield, tile_maps
+from envs.terrain.heightfield import HeightField, Tiles, add_hfield, tile_maps, write_tile
 
 __all__ = [
     "DEFAULT_N_STAGES",
@@ -46,4 +46,5 @@ __all__ = [
     "stairs",
     "steps",
     "tile_maps",
+    "write_tile",
 ]

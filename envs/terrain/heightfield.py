@@ -41,7 +41,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-__all__ = ["HeightField", "Tiles", "add_hfield", "tile_maps"]
+__all__ = ["HeightField", "Tiles", "add_hfield", "tile_maps", "write_tile"]
 
 _FLAT_Z_TOP = 1e-6  # MuJoCo needs z_top > 0; with all-zero data it does not change the surface
 
@@ -148,6 +148,7 @@ def add_hfield(
     friction: float = 1.0,
     base_thickness: float = 1.0,
     rgba: Sequence[float] = (0.55, 0.6, 0.65, 1.0),
+    z_range: tuple[float, float] | None = None,
 ) -> mujoco.MjsGeom:
     """Adds an ``hfield`` asset named ``name`` and a world geom named ``name`` that reproduce
     ``field`` exactly (the surface equals ``field.height(xy, interp="mujoco")``).
@@ -161,15 +162,26 @@ def add_hfield(
         friction: sliding friction (torsional/rolling as ``add_floor``).
         base_thickness: ``z_bottom``, the solid depth below the lowest point (m), > 0.
         rgba: geom colour.
+        z_range: fixed ``(lowest, highest)`` height the asset can represent (default: the map's
+            own range). Tiles rewritten later (curriculum) must stay inside it; see
+            :func:`write_tile`.
     """
     if not base_thickness > 0:
         raise ValueError(f"base_thickness must be > 0, got {base_thickness}")
     h = field.heights
-    h_min = float(h.min())
-    z_range = float(h.max()) - h_min
-    data = (h - h_min) / z_range if z_range > 0 else np.zeros_like(h)
+    if z_range is None:
+        h_min = float(h.min())
+        span = float(h.max()) - h_min
+        size = field.mujoco_size(base_thickness)
+    else:
+        h_min, span = float(z_range[0]), float(z_range[1] - z_range[0])
+        if not span > 0 or h.min() < h_min - 1e-9 or h.max() > z_range[1] + 1e-9:
+            raise ValueError(
+                f"add_hfield: z_range {z_range} must be increasing and contain the map"
+            )
+        size = (*(field.extent / 2), span, base_thickness)
+    data = (h - h_min) / span if span > 0 else np.zeros_like(h)
     nx, ny = field.shape
-    size = field.mujoco_size(base_thickness)
     spec.add_hfield(
         name=name,
         nrow=ny,  # MuJoCo rows run along y
@@ -201,6 +213,31 @@ class Tiles(NamedTuple):
     """``[n, 2]`` world ``(x, y)`` of each tile's node ``[0, 0]``."""
     centers: np.ndarray
     """``[n, 2]`` world ``(x, y)`` of each tile's centre (the natural spawn point)."""
+
+
+def write_tile(
+    model: mujoco.MjModel,
+    hfield_id: int,
+    field: HeightField,
+    heights: np.ndarray,
+    col: int,
+    row: int,
+    z_range: tuple[float, float],
+) -> None:
+    """Replaces tile ``(col, row)`` of a :func:`tile_maps` field in both the query map and the
+    compiled model's ``hfield_data`` (collision reads it directly; no recompilation).
+
+    ``heights`` is clipped into ``z_range`` (the range the asset was built with).
+    """
+    nx, ny = heights.shape
+    h = np.clip(heights, *z_range)
+    field.heights[col * nx : (col + 1) * nx, row * ny : (row + 1) * ny] = h
+    NX, NY = field.shape
+    adr = int(model.hfield_adr[hfield_id])
+    data = model.hfield_data[adr : adr + NX * NY].reshape(NY, NX)  # a view: rows along y
+    data[row * ny : (row + 1) * ny, col * nx : (col + 1) * nx] = (
+        (h - z_range[0]) / (z_range[1] - z_range[0])
+    ).T
 
 
 def tile_maps(
