@@ -36,6 +36,7 @@ from _common import save_plot, subplots, write_csv, write_markdown  # noqa: E402
 from torchrl.envs import TransformedEnv  # noqa: E402
 
 from envs import LeggedLocomotion, LocomotionConfig, paper_cost_transform  # noqa: E402
+from envs.randomization import DomainRandomization  # noqa: E402
 
 SOLVERS = {
     "elliptic, impratio 100 (default)": {},
@@ -63,6 +64,7 @@ def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[
         _, td = env.step_and_maybe_reset(env.rand_action(td))
     rollout_fn = core._rollout.rollout
     m = core.model
+    models = m if core._dr.models is None else core._dr.models  # per-env models under DR
     out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
     env_rates, raw_rates, ratios, recorded = [], [], [], []
 
@@ -80,7 +82,7 @@ def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[
         core._rollout.rollout = rollout_fn
         t = time.perf_counter()
         for state, ctrl in recorded:  # identical physics work, nothing else
-            rollout_fn(m, core._datas, state, ctrl, state=out_state, sensordata=out_sens)
+            rollout_fn(models, core._datas, state, ctrl, state=out_state, sensordata=out_sens)
         raw_rate = cfg.num_envs * steps / (time.perf_counter() - t)
         env_rates.append(env_rate)
         raw_rates.append(raw_rate)
@@ -91,10 +93,11 @@ def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[
     t = time.perf_counter()
     for state, ctrl in sub:
         for i in range(cfg.num_envs):
-            mujoco.mj_setState(m, data, state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            mi = m if core._dr.models is None else core._dr.models[i]
+            mujoco.mj_setState(mi, data, state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
             for k in range(cfg.decimation):
                 data.ctrl[:] = ctrl[i, k]
-                mujoco.mj_step(m, data)
+                mujoco.mj_step(mi, data)
     loop = cfg.num_envs * len(sub) / (time.perf_counter() - t)
     med = statistics.median
     return {
@@ -156,14 +159,15 @@ def main() -> None:
     # torch intra-op threads: 1 is what a collector worker uses (the env's torch work is tiny);
     # 2 shows what OpenMP threads competing with rollout's threads cost in a single process.
     default = next(iter(SOLVERS))
-    # rough rows: every env on its own tile, the five types mixed, at the last stage (no domain
-    # randomisation yet)
+    # DR rows: all six randomisations on (DomainRandomization.paper()); rough rows: every env on
+    # its own tile, the five types mixed, at the last stage, all randomisations on (issue 5)
     configs = (
-        [(n, s, 1, "flat") for s in SOLVERS for n in (64, 256)]
-        + [(n, default, 2, "flat") for n in (64, 256)]
-        + [(n, default, 1, "mixed") for n in (64, 256)]
+        [(n, s, 1, "flat", False) for s in SOLVERS for n in (64, 256)]
+        + [(n, default, 2, "flat", False) for n in (64, 256)]
+        + [(n, default, 1, "flat", True) for n in (64, 256)]
+        + [(n, default, 1, "mixed", True) for n in (64, 256)]
     )
-    for n, solver, torch_threads, terrain in tqdm(configs, desc="configs"):
+    for n, solver, torch_threads, terrain, dr in tqdm(configs, desc="configs"):
         torch.set_num_threads(torch_threads)
         stage = 0 if terrain == "flat" else 9
         cfg = LocomotionConfig(
@@ -172,23 +176,29 @@ def main() -> None:
             solver=SOLVERS[solver],
             terrain=terrain,
             terrain_stage=stage,
+            randomization=DomainRandomization.paper() if dr else DomainRandomization(),
         )
         res = time_env_and_replay(cfg, args.steps, args.rounds)
         label = "flat" if terrain == "flat" else "mixed, stage 9"
         rows.append(
-            {"terrain": label, "solver": solver, "N": n, "torch_threads": torch_threads, **res}
-        )
+            {"terrain": label, "randomization": "all six" if dr else "off", "solver": solver,
+             "N": n, "torch_threads": torch_threads, **res}
+        )  # fmt: skip
     flat = {
         r["N"]: r["env_steps_per_s"]
         for r in rows
-        if r["terrain"] == "flat" and r["solver"] == default and r["torch_threads"] == 1
+        if r["terrain"] == "flat"
+        and r["solver"] == default
+        and r["torch_threads"] == 1
+        and r["randomization"] == "off"
     }
     for r in rows:
         r["env_vs_flat_same_N"] = r["env_steps_per_s"] / flat[r["N"]]
     write_csv(rows, "env_throughput")
     fig, ax = subplots(figsize=(8, 4))
     labels = [
-        f"{r['terrain'].split(',')[0]}, {r['solver'].split(',')[0]}\nN={r['N']}, t={r['torch_threads']}"
+        f"{r['terrain'].split(',')[0]}{'+DR' if r['randomization'] != 'off' else ''}, "
+        f"{r['solver'].split(',')[0]}\nN={r['N']}, t={r['torch_threads']}"
         for r in rows
     ]
     x = np.arange(len(rows))
@@ -205,13 +215,14 @@ def main() -> None:
         f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}; TorchRL + cost-transform floor "
         f"{r['torchrl_floor_ms_per_step']:.2f} ms/step, so at most {r['max_ratio_given_floor']:.2f} is reachable"
         for r in rows
-        if r["solver"] == default and r["terrain"] == "flat"
+        if r["solver"] == default and r["terrain"] == "flat" and r["randomization"] == "off"
     )
     notes += "\n" + "\n".join(
-        f"- rough (mixed, stage 9), N = {r['N']}: {r['env_vs_flat_same_N']:.2f}× the flat env's steps/s "
-        f"(issue 5's goal ≥ 0.6×; domain randomisation not in yet)"
+        f"- {r['terrain']}, randomisation {r['randomization']}, N = {r['N']}: "
+        f"{r['env_vs_flat_same_N']:.2f}× the flat env's steps/s"
+        + (" (issue 5's goal for rough + all DR ≥ 0.6×)" if r["terrain"] != "flat" else "")
         for r in rows
-        if r["terrain"] != "flat"
+        if r["randomization"] != "off"
     )
     write_markdown(rows, "env_throughput", "Legged env throughput vs raw MuJoCo", notes)
     print(notes)

@@ -20,10 +20,12 @@ from envs.constraints import (
 from envs.core import LocomotionCore
 from envs.dm_env_view import TASKS, LocomotionDMEnv, load
 from envs.locomotion import LeggedLocomotion
+from envs.randomization import DomainRandomization
 from envs.robots import *  # noqa: F401,F403  (RobotSpec, built-in robots, MJCF builders)
 from envs.robots import __all__ as _robots_all
 
 __all__ = [
+    "DomainRandomization",
     "ENV_CONSTRAINTS",
     "TORQUE_COEFFICIENTS",
     "LeggedLocomotion",

@@ -123,6 +123,22 @@ def plot_run(
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
+    curriculum = sorted(
+        {k for r in rows for k in r if k.startswith("curriculum/") and k != "curriculum/mean_stage"}
+    )
+    if curriculum:
+        fig, ax = plt.subplots(figsize=(6, 3.4))
+        for k in curriculum:
+            ax.step(*series(k), where="post", label=k.split("/", 1)[1])
+        ax.plot(*series("curriculum/mean_stage"), "k:", lw=1, label="mean stage played")
+        ax.set(xlabel="wall time (min)", ylabel="stage cap N_max", title="terrain curriculum")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        paths.append(plots / "curriculum.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+
     fig, ax = plt.subplots(figsize=(5, 3.4))
     for k in ("tracking", "torque", "smoothness"):
         ax.plot(*series(f"reward/{k}"), label=k)

@@ -133,6 +133,13 @@ class TeacherConfig:
     """Lateral velocity command range (m/s)."""
     command_wz: tuple[float, float] = (-1.0, 1.0)
     """Yaw-rate command range (rad/s)."""
+    terrain: str = "flat"
+    """``flat``, ``mixed`` (the five types) or one terrain type (``envs.terrain.TERRAINS``)."""
+    terrain_curriculum: str = "curriculum"
+    """On generated terrain: ``curriculum`` (stage caps rise with traversability), ``uniform`` or
+    ``off`` (every tile at stage 0)."""
+    domain_randomization: bool = False
+    """Turn on all six randomisations (``envs.DomainRandomization.paper()``)."""
     eval_envs: int = 64
     """Envs of the final deterministic evaluation (paper metric: 64)."""
     eval_seconds: float = 10.0
@@ -187,6 +194,11 @@ def make_env(cfg: TeacherConfig, num_envs: int, seed: int) -> TransformedEnv:
         command_vx=tuple(cfg.command_vx),
         command_vy=tuple(cfg.command_vy),
         command_wz=tuple(cfg.command_wz),
+        terrain=cfg.terrain,
+        terrain_curriculum="off" if cfg.terrain == "flat" else cfg.terrain_curriculum,
+        randomization=envs.DomainRandomization.paper()
+        if cfg.domain_randomization
+        else envs.DomainRandomization(),
     )
     return TransformedEnv(base, envs.paper_cost_transform(base, **cfg.limits))
 
@@ -415,6 +427,14 @@ def main(argv: list[str] | None = None) -> Path:
             "falls": float(nxt["terminated"].sum()),
             **{f"opt/{k}": v for k, v in info.items() if isinstance(v, float)},
         }
+        if core.curriculum is not None:  # the curriculum state over training (plots/curriculum.png)
+            row.update(
+                {
+                    f"curriculum/{t}": float(c)
+                    for t, c in zip(core.curriculum.types, core.curriculum.caps)
+                }
+            )
+            row["curriculum/mean_stage"] = float(core.tile_stage.mean())
         if symmetry is not None:
             with torch.no_grad():
                 row["cost/symmetry"] = float(symmetry.cost(actor, batch.reshape(-1)[:4096]))
