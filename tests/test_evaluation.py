@@ -1,0 +1,44 @@
+"""Evaluation metrics against hand values; the report card's table and plots."""
+
+import math
+
+import torch
+
+import envs
+from envs.evaluation import evaluate_policy, traversability
+from envs.report import constraint_line, plot_run
+from torchrl_cmdp.modules import TeacherActor
+
+
+def test_traversability_hand_values():
+    c = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.0, 1.0]])
+    full = traversability(c, torch.tensor([[1.0, 0.3, 0.0], [0.0, 0.9, 0.0], [5.0, 5.0, 0.0]]))
+    assert full == 1.0  # progress clipped at the command; the turn-in-place row is ignored
+    half = traversability(c[:2], torch.tensor([[0.5, -2.0, 0], [0.0, 0.25, 0]]))
+    assert math.isclose(half, 0.5, abs_tol=1e-7)
+    assert traversability(c[:1], torch.tensor([[-1.0, 0.0, 0.0]])) == 0.0  # backwards = no progress
+    assert math.isnan(traversability(c[2:], torch.zeros(1, 3)))
+
+
+def test_standing_policy_scores_the_command_distribution_and_satisfies_static_constraints():
+    base = envs.LeggedLocomotion(num_envs=2)
+    actor = TeacherActor(base.core.obs_dim, base.core.priv_dim, base.core.nj)  # ≈ nominal pose
+    m = evaluate_policy(actor, base.config, num_envs=16, seconds=2.0, seed=3)
+    # standing still: E‖c_xy‖² + E c_wz² = (1/3 + 1/12) + 1/3 = 0.75 for the default ranges
+    assert 0.5 < m["tracking_error"] < 1.0
+    assert m["cost/joint_position"] == 0 and m["cost/body_contact"] == 0
+    assert m["traversability"] < 0.1 and m["falls_per_env_minute"] == 0
+    assert m["torque_sq"] > 0 and m["env_steps"] == 16 * 100
+    # reward terms are the coefficients times the physical quantities
+    assert math.isclose(m["reward/torque"], -base.core.k_torque * m["torque_sq"], rel_tol=1e-4)
+
+
+def test_constraint_line_and_plots(tmp_path):
+    cs = envs.paper_constraints("go1")
+    line = constraint_line(cs, [0.0] * 8 + [-0.1, 0.2])  # fc −0.1 ≤ −0.05 ✓, fh 0.2 > 0.09 ✗
+    assert line.count("✓") == 9 and line.endswith("fh 0.200✗")
+    rows = [{"wall_s": 60.0 * i, "reward": -i, "tracking_error": 0.7 - 0.1 * i,
+             **{f"cost/{n}": 0.01 * i for n in cs.names}} for i in range(4)]  # fmt: skip
+    paths = plot_run(rows, cs, tmp_path, symmetry_limit=0.1)
+    assert [p.name for p in paths] == ["learning_curves.png", "constraints.png", "reward_terms.png"]
+    assert all(p.stat().st_size > 10_000 for p in paths)
