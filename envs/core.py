@@ -20,25 +20,17 @@ import numpy as np
 from mujoco import rollout
 
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
-from envs.randomization import OBSERVATION_NOISE, Randomizer
+from envs.randomization import Randomizer, observation_noise_scale
 from envs.robots import (
     FLOOR_GEOM,
+    add_contact_sensors,
     build_mjcf,
     foot_sensor_names,
     get_robot,
     home_qpos,
     sensor_slices,
 )
-from envs.terrain import (
-    TERRAINS,
-    HeightField,
-    TerrainCurriculum,
-    add_hfield,
-    generate,
-    grid_shape,
-    tile_maps,
-    write_tile,
-)
+from envs.terrain.tiles import TerrainTiles
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -48,25 +40,6 @@ def gravity_in_body(q: np.ndarray) -> np.ndarray:
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return -np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)
-
-
-def _contact_sensor_geoms(mj_spec: mujoco.MjSpec, foot_geoms: set[str]) -> list[tuple[str, str]]:
-    """Adds a contact sensor to every collidable non-foot geom; returns (geom, body) names."""
-    out = []
-    for i, g in enumerate(list(mj_spec.geoms)):
-        if g.name == FLOOR_GEOM or g.name in foot_geoms or (g.contype == 0 and g.conaffinity == 0):
-            continue
-        if not g.name:
-            g.name = f"_geom{i}"
-        mj_spec.add_sensor(
-            name=f"contact_{g.name}",
-            type=mujoco.mjtSensor.mjSENS_CONTACT,
-            objtype=mujoco.mjtObj.mjOBJ_GEOM,
-            objname=g.name,
-            intprm=[1, 0, 1],  # data = "found", no reduction, one slot: 1 if any contact
-        )
-        out.append(g.name)
-    return out
 
 
 class LocomotionCore:
@@ -79,22 +52,20 @@ class LocomotionCore:
     def __init__(self, config: LocomotionConfig) -> None:
         self.cfg = config.validate()
         self.spec = get_robot(config.robot)
-        self.terrain, self._spawn_xy = self._make_terrain(config)
+        N = config.num_envs
+        self.tiles = TerrainTiles(config) if config.terrain != "flat" else None
+        self.terrain = self.tiles.field if self.tiles is not None else None
+        self._spawn_xy = self.tiles.spawn_xy if self.tiles is not None else None
+        self.curriculum = self.tiles.curriculum if self.tiles is not None else None
+        self.trav_sum, self.trav_count = np.zeros(N), np.zeros(N, dtype=np.int64)
         mj_spec = build_mjcf(
             self.spec, timestep=config.sim_dt, floor=self.terrain is None, **config.solver
         )
         if self.terrain is not None:
             # the height field takes the floor's name: friction, contact sensors and the
             # privileged state treat it as the ground
-            add_hfield(
-                mj_spec,
-                self.terrain,
-                name=FLOOR_GEOM,
-                friction=config.ground_friction,
-                z_range=self._terrain_z_range,
-            )
-            mj_spec.worldbody.add_light(pos=[0, 0, 5], dir=[0, 0, -1])
-        self._contact_geoms = _contact_sensor_geoms(mj_spec, set(self.spec.foot_geom_names))
+            self.tiles.add_to(mj_spec, name=FLOOR_GEOM, friction=config.ground_friction)
+        self._contact_geoms = add_contact_sensors(mj_spec, set(self.spec.foot_geom_names))
         self.model = mj_spec.compile()
         self._floor = floor = self.model.geom(FLOOR_GEOM).id
         # Contacts take the higher-priority geom's friction: the ground decides (friction is
@@ -177,7 +148,9 @@ class LocomotionCore:
         # domain randomisation: per-env models (model-level properties) and the values applied
         self._dr = Randomizer(config.randomization, self)
         self.randomization = self._dr.nominal.copy()
-        self._obs_noise = self._observation_noise_scale()
+        self._obs_noise = observation_noise_scale(
+            config.randomization.observation_noise, self.nj, self.nl, len(self._history_steps())
+        )
         self._qpos0 = 1  # FULLPHYSICS: [time, qpos, qvel, act, ...]
 
         # --- dynamic state
@@ -211,14 +184,14 @@ class LocomotionCore:
         "state", "sensordata", "command", "episode_time", "step_count", "next_resample",
         "err_hist", "q_des_hist", "action_hist", "air_time", "swing_max", "clearance",
         "instability_count", "_last_obs", "_last_step", "randomization", "target_queue",
-        "tile_type", "tile_stage", "tile_episode", "trav_sum", "trav_count",
+        "trav_sum", "trav_count",
     )  # fmt: skip
 
     def state_dict(self) -> dict:
         """Everything needed to continue these N simulations bit for bit (incl. the RNG)."""
         out = {k: copy.deepcopy(getattr(self, k)) for k in self.DYNAMIC_STATE}
         out["rng"] = copy.deepcopy(self.rng.bit_generator.state)
-        out["curriculum"] = self.curriculum.state_dict() if self.curriculum is not None else None
+        out["tiles"] = self.tiles.state_dict() if self.tiles is not None else None
         out["shape"] = (self.N, self.nstate)
         return out
 
@@ -236,9 +209,8 @@ class LocomotionCore:
             setattr(self, k, copy.deepcopy(state[k]))
         self.rng.bit_generator.state = copy.deepcopy(state["rng"])
         self._dr.apply(self.randomization, np.arange(self.N))  # the models follow the values
-        if self.curriculum is not None:
-            self.curriculum.load_state_dict(state["curriculum"])
-            self._write_tiles(np.arange(self.N))  # tiles are rebuilt from (type, stage, episode)
+        if self.tiles is not None:  # tiles are rebuilt from (type, stage, episode)
+            self.tiles.load_state_dict(state["tiles"], self.model, self._dr.models, self._floor)
 
     # ------------------------------------------------------------------ layout
     def _history_steps(self) -> list[int]:
@@ -246,22 +218,6 @@ class LocomotionCore:
         # the nearest whole policy steps (at least one step apart).
         k = max(1, round(0.02 / self.cfg.policy_dt))
         return [k, 2 * k, 3 * k]
-
-    def _observation_noise_scale(self) -> np.ndarray:
-        """Half-width of the uniform noise on each element of o_t (layout of :meth:`_observe`)."""
-        lvl, nz, nj = self.cfg.randomization.observation_noise, OBSERVATION_NOISE, self.nj
-        err = np.concatenate([np.full(nj, nz["joint_pos"]), np.full(nj, nz["joint_vel"])])
-        parts = [
-            np.zeros(3),  # command
-            np.full(3, nz["gravity"]),
-            np.full(3, nz["ang_vel"]),
-            np.full(nj, nz["joint_pos"]),
-            np.full(nj, nz["joint_vel"]),
-            np.tile(err, len(self._history_steps())),
-            np.zeros(2 * nj),  # the policy's own past actions are exact
-            np.zeros(2 * self.nl),  # phase clock
-        ]
-        return lvl * np.concatenate(parts)
 
     def _dims(self) -> tuple[int, int]:
         obs = 3 + 3 + 3 + 2 * self.nj + 3 * 2 * self.nj + 2 * self.nj + 2 * self.nl
@@ -276,86 +232,6 @@ class LocomotionCore:
         return obs, priv
 
     # ------------------------------------------------------------------ terrain
-    _TILE_RES, _TILE_SIZE = 0.05, 8.0
-
-    def _make_terrain(
-        self, config: LocomotionConfig
-    ) -> tuple[HeightField | None, np.ndarray | None]:
-        """One generated tile per env (``None`` for the flat plane) and each env's spawn xy."""
-        N = config.num_envs
-        self.terrain_types = sorted(TERRAINS) if config.terrain == "mixed" else [config.terrain]
-        self.curriculum = None
-        self.tile_type = np.arange(N) % len(self.terrain_types)
-        self.tile_stage = np.full(N, config.terrain_stage, dtype=np.int64)
-        self.tile_episode = np.zeros(N, dtype=np.int64)
-        self.trav_sum, self.trav_count = np.zeros(N), np.zeros(N, dtype=np.int64)
-        self._terrain_z_range = None
-        if config.terrain == "flat":
-            return None, None
-        res = self._TILE_RES
-        shape = grid_shape((self._TILE_SIZE, self._TILE_SIZE), res)
-        if config.terrain_curriculum == "off":
-            rng = np.random.default_rng(config.seed + 7919)  # terrain has its own stream
-            maps = [
-                generate(self.terrain_types[self.tile_type[k]], config.terrain_stage,
-                         config.terrain_n_stages, shape=shape, resolution=res, rng=rng)
-                for k in range(N)
-            ]  # fmt: skip
-        else:
-            self.curriculum = TerrainCurriculum(
-                self.terrain_types,
-                n_stages=config.terrain_n_stages,
-                threshold=config.curriculum_threshold,
-                window=config.curriculum_window,
-                uniform=config.terrain_curriculum == "uniform",
-            )
-            self.tile_stage[:] = 0
-            maps = [np.zeros(shape) for _ in range(N)]  # stage 0 is flat; drawn at each reset
-            # the asset's fixed height range: the hardest stage of each type, with 25 % room
-            probe = [
-                generate(t, config.terrain_n_stages - 1, config.terrain_n_stages, shape=shape,
-                         resolution=res, rng=np.random.default_rng(s))
-                for t in self.terrain_types for s in range(3)
-            ]  # fmt: skip
-            lo, hi = min(float(m.min()) for m in probe), max(float(m.max()) for m in probe)
-            pad = 0.25 * max(hi - lo, 0.1)
-            self._terrain_z_range = (lo - pad, hi + pad)
-        tiles = tile_maps(maps, res)
-        self._tile_cols = int(np.ceil(np.sqrt(N)))
-        return tiles.field, np.asarray(tiles.centers, dtype=np.float64)
-
-    def _tile_map(self, k: int) -> np.ndarray:
-        """Env k's tile for its current (type, stage, episode): a pure function of them and the
-        seed, so a checkpoint needs only those three numbers per env."""
-        cfg = self.cfg
-        rng = np.random.default_rng([cfg.seed, 7919, k, int(self.tile_episode[k])])
-        shape = grid_shape((self._TILE_SIZE, self._TILE_SIZE), self._TILE_RES)
-        return generate(self.terrain_types[self.tile_type[k]], int(self.tile_stage[k]),
-                        cfg.terrain_n_stages, shape=shape, resolution=self._TILE_RES, rng=rng)  # fmt: skip
-
-    def _write_tiles(self, idx: np.ndarray) -> None:
-        hid = int(self.model.geom_dataid[self._floor])
-        models = self._dr.models if getattr(self, "_dr", None) is not None else None
-        for k in idx:
-            col, row = int(k) % self._tile_cols, int(k) // self._tile_cols
-            m = self.model if models is None else models[k]
-            write_tile(
-                m, hid, self.terrain, self._tile_map(int(k)), col, row, self._terrain_z_range
-            )
-
-    def _curriculum_reset(self, idx: np.ndarray) -> None:
-        """Reports the finished episodes of ``idx`` to the curriculum, then draws and builds
-        their next tiles."""
-        done = idx[self.trav_count[idx] > 0]
-        if done.size:
-            score = np.clip(self.trav_sum[done] / self.trav_count[done], 0.0, 1.0)
-            self.curriculum.update(self.tile_type[done], self.tile_stage[done], score)
-        self.trav_sum[idx], self.trav_count[idx] = 0.0, 0
-        kind, stage = self.curriculum.sample(idx.size, self.rng)
-        self.tile_type[idx], self.tile_stage[idx] = kind, stage
-        self.tile_episode[idx] += 1
-        self._write_tiles(idx)
-
     def terrain_height(self, xy: np.ndarray) -> np.ndarray:
         """Terrain height at world ``xy`` points ``[..., 2]`` (MuJoCo's own surface)."""
         if self.terrain is None:
@@ -368,8 +244,12 @@ class LocomotionCore:
         idx = np.arange(self.N) if mask is None else np.flatnonzero(mask)
         if idx.size:
             n = idx.size
-            if self.curriculum is not None:
-                self._curriculum_reset(idx)
+            if self.curriculum is not None:  # report the finished episodes, draw the next tiles
+                finished = self.trav_count[idx] > 0
+                scores = np.clip(self.trav_sum[idx] / np.maximum(self.trav_count[idx], 1), 0, 1)
+                self.tiles.new_episodes(idx, scores, finished, self.rng, self.model,
+                                        self._dr.models, self._floor)  # fmt: skip
+            self.trav_sum[idx], self.trav_count[idx] = 0.0, 0
             st = np.tile(self._home_state, (n, 1))
             q = self.q_nominal + self.rng.uniform(-1, 1, (n, self.nj)) * self.cfg.init_noise
             q = np.clip(q, *np.asarray(self.spec.joint_ranges, float).T)

@@ -38,13 +38,37 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-__all__ = ["DomainRandomization", "RandomizationState", "OBSERVATION_NOISE"]
+__all__ = [
+    "DomainRandomization",
+    "RandomizationState",
+    "OBSERVATION_NOISE",
+    "observation_noise_scale",
+]
 
 Range = tuple[float, float] | None
 
 #: Per-component noise half-widths at ``observation_noise = 1`` (legged_gym's defaults):
 #: projected gravity, body angular velocity (rad/s), joint positions (rad), joint velocities (rad/s).
 OBSERVATION_NOISE = {"gravity": 0.05, "ang_vel": 0.2, "joint_pos": 0.01, "joint_vel": 1.5}
+
+
+def observation_noise_scale(level: float, nj: int, nl: int, n_history: int) -> np.ndarray:
+    """Half-width of the uniform noise on each element of o_t (layout of ``LocomotionCore``):
+    command, gravity, angular velocity, q, q̇, ``n_history`` × (q error, q̇), 2 past actions,
+    phase clock. Commands, the policy's own past actions and the clock are exact."""
+    nz = OBSERVATION_NOISE
+    err = np.concatenate([np.full(nj, nz["joint_pos"]), np.full(nj, nz["joint_vel"])])
+    parts = [
+        np.zeros(3),
+        np.full(3, nz["gravity"]),
+        np.full(3, nz["ang_vel"]),
+        np.full(nj, nz["joint_pos"]),
+        np.full(nj, nz["joint_vel"]),
+        np.tile(err, n_history),
+        np.zeros(2 * nj),
+        np.zeros(2 * nl),
+    ]
+    return level * np.concatenate(parts)
 
 
 @dataclass

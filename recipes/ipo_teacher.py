@@ -434,7 +434,7 @@ def main(argv: list[str] | None = None) -> Path:
                     for t, c in zip(core.curriculum.types, core.curriculum.caps)
                 }
             )
-            row["curriculum/mean_stage"] = float(core.tile_stage.mean())
+            row["curriculum/mean_stage"] = float(core.tiles.tile_stage.mean())
         if symmetry is not None:
             with torch.no_grad():
                 row["cost/symmetry"] = float(symmetry.cost(actor, batch.reshape(-1)[:4096]))

@@ -39,27 +39,27 @@ def _ray_heights(core, env, pts):
 
 def test_caps_start_at_zero_so_every_first_tile_is_flat():
     core = _core()
-    assert (core.curriculum.caps == 0).all() and (core.tile_stage == 0).all()
+    assert (core.curriculum.caps == 0).all() and (core.tiles.tile_stage == 0).all()
     assert np.abs(core.terrain.heights).max() == 0.0
 
 
 def test_reset_tiles_follow_the_caps_and_match_mujoco_surface():
     core = _core()
     state = core.curriculum.state_dict()
-    state["caps"] = {t: 6 for t in core.terrain_types}
+    state["caps"] = {t: 6 for t in core.tiles.types}
     core.curriculum.load_state_dict(state)
     core.reset()
-    assert (core.tile_stage <= 6).all() and core.tile_stage.max() > 0
+    assert (core.tiles.tile_stage <= 6).all() and core.tiles.tile_stage.max() > 0
     shape = grid_shape((8.0, 8.0), 0.05)
     rng = np.random.default_rng(0)
     for k in range(N):
         # the tile is the generator's map for (type, stage) from its own seeded stream
-        want = generate(core.terrain_types[core.tile_type[k]], int(core.tile_stage[k]), 10, shape=shape,
-                        resolution=0.05, rng=np.random.default_rng([3, 7919, k, int(core.tile_episode[k])]))  # fmt: skip
-        col, row = k % core._tile_cols, k // core._tile_cols
+        want = generate(core.tiles.types[core.tiles.tile_type[k]], int(core.tiles.tile_stage[k]), 10, shape=shape,
+                        resolution=0.05, rng=np.random.default_rng([3, 7919, k, int(core.tiles.tile_episode[k])]))  # fmt: skip
+        col, row = k % core.tiles.cols, k // core.tiles.cols
         nx, ny = shape
         got = core.terrain.heights[col * nx : (col + 1) * nx, row * ny : (row + 1) * ny]
-        np.testing.assert_allclose(got, np.clip(want, *core._terrain_z_range))
+        np.testing.assert_allclose(got, np.clip(want, *core.tiles.z_range))
         pts = core._spawn_xy[k] + rng.uniform(-3.5, 3.5, (15, 2))
         np.testing.assert_allclose(_ray_heights(core, k, pts), core.terrain_height(pts), atol=0.01)
         # the robot spawned on its new tile, just above the ground
@@ -69,16 +69,16 @@ def test_reset_tiles_follow_the_caps_and_match_mujoco_surface():
 
 def test_scripted_traversability_raises_and_holds_the_caps():
     core = _core()
-    assert (core.tile_stage == 0).all()
-    t0 = core.tile_type.copy()
+    assert (core.tiles.tile_stage == 0).all()
+    t0 = core.tiles.tile_type.copy()
     # two finished episodes at the cap (window 2) with score 0.9 > 0.8 per type → cap 0 → 1
     for _ in range(2):
-        at_cap = core.tile_stage == core.curriculum.caps[core.tile_type]
+        at_cap = core.tiles.tile_stage == core.curriculum.caps[core.tiles.tile_type]
         core.trav_sum[:] = 0.9 * 100
         core.trav_count[:] = 100
         core.reset(at_cap)
-    raised = {core.terrain_types[t] for t in np.unique(t0)}
-    for t in core.terrain_types:
+    raised = {core.tiles.types[t] for t in np.unique(t0)}
+    for t in core.tiles.types:
         assert core.curriculum.cap(t) <= 1
     assert any(core.curriculum.cap(t) == 1 for t in raised)
     # low scores at the cap hold the caps
@@ -93,7 +93,7 @@ def test_scripted_traversability_raises_and_holds_the_caps():
 def test_curriculum_state_and_tiles_roundtrip_through_state_dict():
     core = _core()
     state = core.curriculum.state_dict()
-    state["caps"] = {t: 4 for t in core.terrain_types}
+    state["caps"] = {t: 4 for t in core.tiles.types}
     core.curriculum.load_state_dict(state)
     core.reset()
     snap = core.state_dict()
@@ -112,7 +112,7 @@ def test_uniform_mode_spans_all_stages_and_bad_settings_name_the_field():
         LocomotionConfig(num_envs=40, terrain="hills", terrain_curriculum="uniform", seed=1)
     )
     core.reset()
-    assert core.tile_stage.max() >= 7 and core.tile_stage.min() <= 2
+    assert core.tiles.tile_stage.max() >= 7 and core.tiles.tile_stage.min() <= 2
     with pytest.raises(ValueError, match="terrain_curriculum"):
         LocomotionConfig(terrain="flat", terrain_curriculum="curriculum").validate()
     with pytest.raises(ValueError, match="terrain_curriculum"):

@@ -390,3 +390,23 @@ def _free_joint_id(model: mujoco.MjModel, spec: RobotSpec) -> int:
         if int(model.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE):
             return int(j)
     raise ValueError(f"source.root_body: body {spec.trunk_name!r} has no free joint")
+
+
+def add_contact_sensors(mj_spec: mujoco.MjSpec, foot_geoms: set[str]) -> list[tuple[str, str]]:
+    """Adds a contact sensor to every collidable non-foot geom; returns their names (body contact
+    = any of them touching anything: terrain or the robot itself)."""
+    out = []
+    for i, g in enumerate(list(mj_spec.geoms)):
+        if g.name == FLOOR_GEOM or g.name in foot_geoms or (g.contype == 0 and g.conaffinity == 0):
+            continue
+        if not g.name:
+            g.name = f"_geom{i}"
+        mj_spec.add_sensor(
+            name=f"contact_{g.name}",
+            type=mujoco.mjtSensor.mjSENS_CONTACT,
+            objtype=mujoco.mjtObj.mjOBJ_GEOM,
+            objname=g.name,
+            intprm=[1, 0, 1],  # data = "found", no reduction, one slot: 1 if any contact
+        )
+        out.append(g.name)
+    return out
