@@ -125,8 +125,11 @@ class TeacherConfig:
     """k_c of the tracking reward."""
     k_smoothness: float = 0.06
     """k_s of the smoothness reward."""
-    torque_scale: float = 1.0
-    """s_τ in k_τ = s_τ·k̂_τ·m̄/m."""
+    torque_scale: float = 0.2
+    """s_τ in k_τ = s_τ·k̂_τ·m̄/m — the one reward knob the paper adjusts per robot. At s_τ = 1
+    the Go1 pays 3.3 per step for torque just standing (tracking error costs 7.4): a 25-min run
+    learned to turn on the spot (ω_z correlation 0.97) but not to walk (v_x correlation 0.10);
+    see benchmarks/results/teacher_default/README.md."""
     command_vx: tuple[float, float] = (-1.0, 1.0)
     """Forward velocity command range (m/s)."""
     command_vy: tuple[float, float] = (-0.5, 0.5)
@@ -150,6 +153,8 @@ class TeacherConfig:
     """Write ``checkpoints/latest.pt`` every this many iterations (and at the end)."""
     video: bool = True
     """Render one evaluation episode to ``video.mp4`` when a renderer is available."""
+    video_seconds: float = 6.0
+    """Length of that video (s)."""
     update_threads: int = 2
     """Torch threads of the update (collection runs torch on 1 thread: MuJoCo's rollout threads
     own the cores then; measured here the update takes 1.2 s on 2 threads vs 2.2 s on 1)."""
@@ -175,7 +180,7 @@ PRESETS: dict[str, dict] = {
         eval_seconds=1.0,
         eval_every_minutes=0.0,
         checkpoint_every=2,
-        video=False,
+        video_seconds=1.0,
     ),
 }
 
@@ -489,6 +494,7 @@ def main(argv: list[str] | None = None) -> Path:
         actor=actor if cfg.video else None,
         env_config=base.config,
         symmetry_limit=0.1 if symmetry is not None else None,
+        video_seconds=cfg.video_seconds,
     )
     print(f"run folder: {run.path}")
     return run.path
