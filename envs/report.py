@@ -232,6 +232,7 @@ def write_report(
     env_config=None,
     symmetry_limit: float | None = None,
     title: str = "Teacher",
+    video_seconds: float = 6.0,
 ) -> Path:
     """``report.md`` + plots for a run folder; returns the report's path."""
     rows = metrics.rows
@@ -288,7 +289,7 @@ def write_report(
         "",
     ]
     if actor is not None:
-        note = render_video(actor, env_config, run.path / "video.mp4")
+        note = render_video(actor, env_config, run.path / "video.mp4", seconds=video_seconds)
     else:
         note = "no video: disabled for this run (`--video false`)."
     lines += ["## Video", "", note, ""]

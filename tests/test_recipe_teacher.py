@@ -117,3 +117,32 @@ def test_corrupt_checkpoint_gives_a_clear_error(reference_run, tmp_path):
     assert "corrupt or truncated" in res.stderr and "Traceback" not in res.stderr, res.stderr[
         -2000:
     ]
+
+
+def test_student_evaluate_and_export_on_the_smoke_teacher(reference_run, tmp_path):
+    recipes = ROOT / "recipes"
+    res = subprocess.run([sys.executable, str(recipes / "student.py"), str(reference_run), "--preset", "smoke",
+                          "--output-dir", str(tmp_path), "--run-name", "student"], env=_env(),
+                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    student = tmp_path / "student"
+    report = (student / "report.md").read_text()
+    assert "| joint_position |" in report and "Student vs teacher" in report
+    ev = json.loads((student / "eval.json").read_text())
+    assert ev["student"]["tracking_error"] > 0 and "tracking_error_ratio" in ev["student"]
+    rows = _rows(student)
+    assert (
+        float(rows[0]["beta"]) == 1.0 and float(rows[-1]["beta"]) == 0.0
+    )  # DAgger schedule ran out
+    for run, kind in ((reference_run, "teacher"), (student, "student")):
+        res = subprocess.run([sys.executable, str(recipes / "evaluate.py"), str(run), "--num-envs", "4",
+                              "--seconds", "0.5", "--no-video"], env=_env(),
+                             capture_output=True, text=True, timeout=600)  # fmt: skip
+        assert res.returncode == 0, res.stderr[-3000:]
+        assert json.loads((run / "evaluation" / "eval.json").read_text())["kind"] == kind
+        res = subprocess.run([sys.executable, str(recipes / "export.py"), str(run)], env=_env(),
+                             capture_output=True, text=True, timeout=600)  # fmt: skip
+        assert res.returncode == 0, res.stderr[-3000:]  # export_policy checks both files to 1e-5
+        assert (run / "export" / f"{kind}.pt").is_file() and (
+            run / "export" / f"{kind}.onnx"
+        ).is_file()
