@@ -38,9 +38,10 @@ from torchrl.envs import TransformedEnv  # noqa: E402
 from envs import LeggedLocomotion, LocomotionConfig, paper_cost_transform  # noqa: E402
 from envs.randomization import DomainRandomization  # noqa: E402
 
+PYRAMIDAL = "pyramidal, MuJoCo defaults"
 SOLVERS = {
     "elliptic, impratio 100 (default)": {},
-    "pyramidal, MuJoCo defaults": {
+    PYRAMIDAL: {
         "cone": "pyramidal",
         "impratio": 1.0,
         "iterations": None,
@@ -166,6 +167,7 @@ def main() -> None:
         + [(n, default, 2, "flat", False) for n in (64, 256)]
         + [(n, default, 1, "flat", True) for n in (64, 256)]
         + [(n, default, 1, "mixed", True) for n in (64, 256)]
+        + [(n, PYRAMIDAL, 1, "mixed, 10 cm", True) for n in (64, 256)]
     )
     for n, solver, torch_threads, terrain, dr in tqdm(configs, desc="configs"):
         torch.set_num_threads(torch_threads)
@@ -174,26 +176,25 @@ def main() -> None:
             num_envs=n,
             nthread=args.threads,
             solver=SOLVERS[solver],
-            terrain=terrain,
+            terrain=terrain.split(",")[0],
+            terrain_resolution=0.1 if "10 cm" in terrain else 0.05,
             terrain_stage=stage,
             randomization=DomainRandomization.paper() if dr else DomainRandomization(),
         )
         res = time_env_and_replay(cfg, args.steps, args.rounds)
-        label = "flat" if terrain == "flat" else "mixed, stage 9"
+        label = "flat" if terrain == "flat" else f"{terrain}, stage 9"
         rows.append(
             {"terrain": label, "randomization": "all six" if dr else "off", "solver": solver,
              "N": n, "torch_threads": torch_threads, **res}
         )  # fmt: skip
+    # every row is compared with the flat row of the same N and solver (no randomisation)
     flat = {
-        r["N"]: r["env_steps_per_s"]
+        (r["N"], r["solver"]): r["env_steps_per_s"]
         for r in rows
-        if r["terrain"] == "flat"
-        and r["solver"] == default
-        and r["torch_threads"] == 1
-        and r["randomization"] == "off"
+        if r["terrain"] == "flat" and r["torch_threads"] == 1 and r["randomization"] == "off"
     }
     for r in rows:
-        r["env_vs_flat_same_N"] = r["env_steps_per_s"] / flat[r["N"]]
+        r["env_vs_flat_same_N"] = r["env_steps_per_s"] / flat[(r["N"], r["solver"])]
     write_csv(rows, "env_throughput")
     fig, ax = subplots(figsize=(8, 4))
     labels = [

@@ -80,6 +80,10 @@ class LocomotionConfig:
     """Difficulty stage of the generated tiles (0 = flat, up to ``terrain_n_stages − 1``)."""
     terrain_n_stages: int = 10
     """Number of stages each terrain parameter range is split into."""
+    terrain_resolution: float = 0.05
+    """Height-field node spacing (m). MuJoCo collides a geom with every triangle prism under it,
+    so a foot on a 5 cm grid makes ~4 contacts where a plane makes 1; 0.1 halves the physics
+    cost on rough ground (benchmarks/results/env_throughput.md) at the price of blunter edges."""
     terrain_curriculum: str = "off"
     """``"off"``: every tile at ``terrain_stage``; ``"curriculum"``: at each reset env i's tile is
     regenerated at a stage drawn uniformly in [0, N_max] of a type drawn uniformly, and N_max rises
@@ -179,6 +183,10 @@ class LocomotionConfig:
             )
         if self.curriculum_window < 1:
             raise bad("curriculum_window", f"must be ≥ 1, got {self.curriculum_window}")
+        if not 0.01 <= self.terrain_resolution <= 0.5:
+            raise bad(
+                "terrain_resolution", f"must lie in [0.01, 0.5] m, got {self.terrain_resolution}"
+            )
         if self.height_scan_points < 1:
             raise bad("height_scan_points", f"must be ≥ 1, got {self.height_scan_points}")
         if isinstance(self.randomization, dict):  # from a JSON config

@@ -148,6 +148,10 @@ class LocomotionCore:
         # domain randomisation: per-env models (model-level properties) and the values applied
         self._dr = Randomizer(config.randomization, self)
         self.randomization = self._dr.nominal.copy()
+        if self.tiles is not None:
+            # MuJoCo's compiler rescales an hfield's data to [0, 1]; written after compilation it
+            # keeps the asset's fixed height range (and each per-env model gets its own tile)
+            self.tiles.sync(self.model, self._dr.models, np.arange(N), self._floor)
         self._obs_noise = observation_noise_scale(
             config.randomization.observation_noise, self.nj, self.nl, len(self._history_steps())
         )
@@ -232,11 +236,12 @@ class LocomotionCore:
         return obs, priv
 
     # ------------------------------------------------------------------ terrain
-    def terrain_height(self, xy: np.ndarray) -> np.ndarray:
-        """Terrain height at world ``xy`` points ``[..., 2]`` (MuJoCo's own surface)."""
+    def terrain_height(self, xy: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Terrain height (MuJoCo's own surface) at world points ``xy [n, ..., 2]`` of the envs
+        ``rows`` (``None``: all N, or any points when every env shares one model)."""
         if self.terrain is None:
             return np.zeros(xy.shape[:-1])
-        return self.terrain.height(xy)
+        return self.tiles.height(xy, rows)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -257,7 +262,7 @@ class LocomotionCore:
             if self.terrain is not None:  # each env starts at its tile's centre, on the ground
                 xy = self._spawn_xy[idx]
                 st[:, self._qpos0 : self._qpos0 + 2] = xy
-                st[:, self._qpos0 + 2] += self.terrain_height(xy) + 0.01
+                st[:, self._qpos0 + 2] += self.terrain_height(xy, idx) + 0.01
             yaw = self.rng.uniform(-np.pi, np.pi, n)
             st[:, self._qpos0 + 3] = np.cos(yaw / 2)
             st[:, self._qpos0 + 4 : self._qpos0 + 7] = np.stack(
@@ -575,7 +580,7 @@ class LocomotionCore:
         if self.cfg.randomization.observation_noise > 0:
             observation = observation + self.rng.uniform(-1, 1, observation.shape) * self._obs_noise
         scan_xy = foot_pos[:, :, None, :2] + self._scan_offsets  # [n, L, P, 2]
-        scan = (foot_pos[:, :, None, 2] - self.terrain_height(scan_xy)).reshape(n, -1)
+        scan = (foot_pos[:, :, None, 2] - self.terrain_height(scan_xy, rows)).reshape(n, -1)
         privileged = np.concatenate(
             [
                 self.randomization.ground_friction[r][:, None],

@@ -177,11 +177,12 @@ def render_video(
         return "no video: `imageio` is not installed."
     env = LeggedLocomotion(replace(config, num_envs=1, seed=seed))
     core = env.core
+    model = core.model if core._dr.models is None else core._dr.models[0]
     try:
-        renderer = mujoco.Renderer(core.model, height=360, width=480)
+        renderer = mujoco.Renderer(model, height=360, width=480)
     except Exception as err:  # noqa: BLE001  (no GL backend: any of several errors)
         return f"no video: no offscreen renderer ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})."
-    data = mujoco.MjData(core.model)
+    data = mujoco.MjData(model)
     cam = mujoco.MjvCamera()
     cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 120.0
     frames, every = [], max(1, round(1 / (fps * config.policy_dt)))
@@ -193,10 +194,8 @@ def render_video(
                 td = td["next"].exclude("reward", "done", "terminated", "truncated")
                 if t % every:
                     continue
-                mujoco.mj_setState(
-                    core.model, data, core.state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS
-                )
-                mujoco.mj_forward(core.model, data)
+                mujoco.mj_setState(model, data, core.state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+                mujoco.mj_forward(model, data)
                 cam.lookat[:] = data.qpos[:3]
                 renderer.update_scene(data, cam)
                 frames.append(renderer.render().copy())
@@ -240,7 +239,7 @@ def write_report(
     plot_paths = plot_run(rows, constraints, run.plots, symmetry_limit=symmetry_limit)
     names = list(constraints) + ([None] if symmetry_limit is not None else [])
     lines = [
-        f"# {title} report — `{run.path.name}`",
+        f"# {title} report — `{getattr(run, 'name', run.path.name)}`",
         "",
         f"Algorithm **{cfg.algorithm}**, robot **{cfg.robot}**, seed {cfg.seed}; "
         f"{int(last.get('env_steps', 0)):,} env steps in {last.get('wall_s', 0) / 60:.1f} min of training "

@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> Path:
     result = evaluate_policy(actor, base_cfg, num_envs=args.num_envs, seconds=args.seconds, seed=seed,
                              limits=tcfg.limits, symmetry=symmetry, env_transforms=extra)  # fmt: skip
     out = RunFolder(args.run_dir / "evaluation")
+    out.name = args.run_dir.name
     out.plots.mkdir(parents=True, exist_ok=True)
     (out.path / "eval.json").write_text(
         json.dumps({"kind": kind, "seed": seed, **result}, indent=2)

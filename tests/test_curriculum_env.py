@@ -121,3 +121,29 @@ def test_uniform_mode_spans_all_stages_and_bad_settings_name_the_field():
         LocomotionConfig(
             terrain="hills", terrain_curriculum="curriculum", curriculum_threshold=1.5
         ).validate()
+
+
+@pytest.mark.parametrize("curriculum", ["off", "curriculum"])
+def test_per_env_models_hold_only_their_own_tile_and_match_the_queries(curriculum):
+    from envs import DomainRandomization
+
+    cfg = LocomotionConfig(num_envs=4, terrain="mixed", terrain_stage=4, terrain_curriculum=curriculum,
+                           randomization=DomainRandomization(ground_friction=(0.5, 1.0)), seed=2)  # fmt: skip
+    core = LocomotionCore(cfg)
+    if curriculum == "curriculum":
+        state = core.curriculum.state_dict()
+        state["caps"] = {t: 5 for t in core.tiles.types}
+        core.curriculum.load_state_dict(state)
+    core.reset()
+    nx, ny = core.tiles.shape
+    rng = np.random.default_rng(1)
+    heights = []
+    for k in range(4):
+        m = core._dr.models[k]
+        assert m.hfield_nrow[0] * m.hfield_ncol[0] == nx * ny  # one tile, not all N
+        pts = rng.uniform(-3.5, 3.5, (12, 2))  # env k's own world, centred on its tile
+        want = core.terrain_height(pts[None], rows=np.array([k]))[0]
+        np.testing.assert_allclose(_ray_heights(core, k, pts), want, atol=0.01)
+        heights.append(want)
+        assert core.state[k, 3] > core.terrain_height(core.state[k, 1:3][None], np.array([k]))[0]
+    assert np.std(np.concatenate(heights)) > 0.005  # the tiles are not flat

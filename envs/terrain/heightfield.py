@@ -218,23 +218,19 @@ class Tiles(NamedTuple):
 def write_tile(
     model: mujoco.MjModel,
     hfield_id: int,
-    field: HeightField,
     heights: np.ndarray,
     col: int,
     row: int,
     z_range: tuple[float, float],
 ) -> None:
-    """Replaces tile ``(col, row)`` of a :func:`tile_maps` field in both the query map and the
-    compiled model's ``hfield_data`` (collision reads it directly; no recompilation).
-
-    ``heights`` is clipped into ``z_range`` (the range the asset was built with).
-    """
+    """Writes an ``[nx, ny]`` tile into the compiled model's ``hfield_data`` at tile position
+    ``(col, row)`` (collision reads it directly; no recompilation). ``heights`` is clipped into
+    ``z_range``, the range the asset was built with (:func:`add_hfield`)."""
     nx, ny = heights.shape
-    h = np.clip(heights, *z_range)
-    field.heights[col * nx : (col + 1) * nx, row * ny : (row + 1) * ny] = h
-    NX, NY = field.shape
+    NX, NY = int(model.hfield_ncol[hfield_id]), int(model.hfield_nrow[hfield_id])
     adr = int(model.hfield_adr[hfield_id])
     data = model.hfield_data[adr : adr + NX * NY].reshape(NY, NX)  # a view: rows along y
+    h = np.clip(heights, *z_range)
     data[row * ny : (row + 1) * ny, col * nx : (col + 1) * nx] = (
         (h - z_range[0]) / (z_range[1] - z_range[0])
     ).T

@@ -1,12 +1,21 @@
-"""One terrain tile per env in one MuJoCo height field, optionally driven by a curriculum.
+"""One terrain tile per env, optionally driven by a curriculum.
 
-:class:`TerrainTiles` owns the tiles of a :class:`~envs.core.LocomotionCore`: env ``k`` lives on
-tile ``k`` (8 m × 8 m, 5 cm nodes) of one big :class:`HeightField`, exported once as the model's
-ground. Without a curriculum every tile is generated at the config's stage. With one, every
-reset of env ``k`` reports its finished episode's traversability to the
-:class:`TerrainCurriculum`, draws a new (type, stage) and rewrites tile ``k`` in the compiled
-model(s) (``write_tile``; MuJoCo's collision reads ``hfield_data`` directly). A tile is a pure
-function of ``(seed, k, type, stage, episode)``, so checkpoints keep three integers per env.
+:class:`TerrainTiles` owns the tiles of a :class:`~envs.core.LocomotionCore`. Env ``k`` lives on
+tile ``k`` (8 m × 8 m) of one big :class:`HeightField` that answers every vectorised height
+query (privileged scans, foot clearance, base height). In MuJoCo the tiles are either
+
+* one height field holding all tiles, each env spawning at its tile's centre (one shared model:
+  the default), or
+* with per-env models (domain randomisation of model properties), one tile-sized height field
+  per model centred at the origin — N copies of a field holding all N tiles would need
+  N² tiles of memory (28 GB at N = 512). Env ``k``'s world point ``xy`` is then point
+  ``xy + offset[k]`` of the big query field.
+
+Without a curriculum every tile is generated at the config's stage. With one, every reset of env
+``k`` reports its finished episode's traversability to the :class:`TerrainCurriculum`, draws a
+new (type, stage) and rewrites tile ``k`` in place (``write_tile``; MuJoCo's collision reads
+``hfield_data`` directly). A tile is a pure function of ``(seed, k, type, stage, episode)``, so
+checkpoints keep three integers per env.
 """
 
 from __future__ import annotations
@@ -24,20 +33,22 @@ __all__ = ["TerrainTiles"]
 class TerrainTiles:
     """The tiles of N envs (see the module docstring); ``config`` is a ``LocomotionConfig``."""
 
-    RESOLUTION, SIZE = 0.05, 8.0
+    SIZE = 8.0
 
     def __init__(self, config) -> None:
         self.cfg, N = config, config.num_envs
+        self.resolution = float(config.terrain_resolution)
+        self.per_env = config.randomization.model_level
         self.types = sorted(TERRAINS) if config.terrain == "mixed" else [config.terrain]
-        self.shape = grid_shape((self.SIZE, self.SIZE), self.RESOLUTION)
+        self.shape = grid_shape((self.SIZE, self.SIZE), self.resolution)
         self.tile_type = np.arange(N) % len(self.types)
         self.tile_stage = np.full(N, config.terrain_stage, dtype=np.int64)
         self.tile_episode = np.zeros(N, dtype=np.int64)
         self.curriculum: TerrainCurriculum | None = None
-        self.z_range: tuple[float, float] | None = None
         if config.terrain_curriculum == "off":
             rng = np.random.default_rng(config.seed + 7919)  # terrain has its own stream
             maps = [self._generate(k, rng) for k in range(N)]
+            lo, hi = min(float(m.min()) for m in maps), max(float(m.max()) for m in maps)
         else:
             self.curriculum = TerrainCurriculum(
                 self.types,
@@ -48,43 +59,71 @@ class TerrainTiles:
             )
             self.tile_stage[:] = 0
             maps = [np.zeros(self.shape) for _ in range(N)]  # stage 0 is flat; drawn at each reset
-            # the asset's fixed height range: the hardest stage of each type, with 25 % room
+            # the hardest stage of each type bounds what a tile may need later
             last = config.terrain_n_stages - 1
             probe = [
                 generate(t, last, config.terrain_n_stages, shape=self.shape,
-                         resolution=self.RESOLUTION, rng=np.random.default_rng(s))
+                         resolution=self.resolution, rng=np.random.default_rng(s))
                 for t in self.types for s in range(3)
             ]  # fmt: skip
             lo, hi = min(float(m.min()) for m in probe), max(float(m.max()) for m in probe)
-            pad = 0.25 * max(hi - lo, 0.1)
-            self.z_range = (lo - pad, hi + pad)
-        tiles = tile_maps(maps, self.RESOLUTION)
+        # the asset's fixed height range (tiles rewritten later must fit), with 25 % room
+        pad = 0.25 * max(hi - lo, 0.1)
+        self.z_range = (lo - pad, hi + pad)
+        tiles = tile_maps(maps, self.resolution)
         self.field: HeightField = tiles.field
-        self.spawn_xy = np.asarray(tiles.centers, dtype=np.float64)
         self.cols = int(np.ceil(np.sqrt(N)))
-        self._hfield_id: int | None = None
+        centers = np.asarray(tiles.centers, dtype=np.float64)
+        # per-env models: every env at its own origin, queries shifted onto its tile
+        self.offsets = centers if self.per_env else np.zeros_like(centers)
+        self.spawn_xy = np.zeros_like(centers) if self.per_env else centers
 
     def _generate(self, k: int, rng: np.random.Generator) -> np.ndarray:
         return generate(self.types[self.tile_type[k]], int(self.tile_stage[k]),
-                        self.cfg.terrain_n_stages, shape=self.shape, resolution=self.RESOLUTION,
+                        self.cfg.terrain_n_stages, shape=self.shape, resolution=self.resolution,
                         rng=rng)  # fmt: skip
 
+    def _tile_slice(self, k: int):
+        nx, ny = self.shape
+        c, r = k % self.cols, k // self.cols
+        return slice(c * nx, (c + 1) * nx), slice(r * ny, (r + 1) * ny)
+
     def add_to(self, spec: mujoco.MjSpec, *, name: str, friction: float) -> None:
-        """Adds the height field as the model's ground geom ``name``."""
-        add_hfield(spec, self.field, name=name, friction=friction, z_range=self.z_range)
+        """Adds the ground height field (all tiles, or one tile-sized field) as geom ``name``."""
+        if self.per_env:
+            extent = (np.asarray(self.shape, dtype=np.float64) - 1) * self.resolution
+            asset = HeightField(np.zeros(self.shape), self.resolution, -extent / 2)
+        else:
+            asset = self.field
+        add_hfield(spec, asset, name=name, friction=friction, z_range=self.z_range)
         spec.worldbody.add_light(pos=[0, 0, 5], dir=[0, 0, -1])
 
-    def height(self, xy: np.ndarray) -> np.ndarray:
+    def height(self, xy: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Heights at world ``xy [n, ..., 2]`` of the envs ``rows`` (all N when ``None``)."""
+        off = self.offsets if rows is None else self.offsets[rows]
+        if self.per_env:
+            xy = xy + off.reshape(off.shape[0], *([1] * (xy.ndim - 2)), 2)
         return self.field.height(xy)
 
-    def write(self, model: mujoco.MjModel, models, idx: np.ndarray, ground_geom: int) -> None:
-        """Regenerates tiles ``idx`` from their (type, stage, episode) into the model(s)."""
+    def sync(self, model: mujoco.MjModel, models, idx, ground_geom: int) -> None:
+        """Copies tiles ``idx`` of the query field into the model(s) MuJoCo collides with."""
         hid = int(model.geom_dataid[ground_geom])
-        for k in idx:
-            k = int(k)
-            rng = np.random.default_rng([self.cfg.seed, 7919, k, int(self.tile_episode[k])])
-            write_tile(model if models is None else models[k], hid, self.field,
-                       self._generate(k, rng), k % self.cols, k // self.cols, self.z_range)  # fmt: skip
+        for k in np.asarray(idx, dtype=np.int64):
+            h = self.field.heights[self._tile_slice(int(k))]
+            if models is not None and self.per_env:
+                write_tile(models[k], hid, h, 0, 0, self.z_range)
+            else:
+                target = model if models is None else models[k]
+                write_tile(target, hid, h, int(k) % self.cols, int(k) // self.cols, self.z_range)
+
+    def regenerate(self, model, models, idx, ground_geom: int) -> None:
+        """Rebuilds tiles ``idx`` from their (type, stage, episode), in the field and the model(s)."""
+        for k in np.asarray(idx, dtype=np.int64):
+            rng = np.random.default_rng([self.cfg.seed, 7919, int(k), int(self.tile_episode[k])])
+            self.field.heights[self._tile_slice(int(k))] = np.clip(
+                self._generate(int(k), rng), *self.z_range
+            )
+        self.sync(model, models, idx, ground_geom)
 
     def new_episodes(self, idx, scores, finished, rng, model, models, ground_geom: int) -> None:
         """Reports the ``finished`` envs' traversability ``scores`` (aligned with ``idx``), then
@@ -96,7 +135,7 @@ class TerrainTiles:
             self.curriculum.update(self.tile_type[done], self.tile_stage[done], scores[finished])
         self.tile_type[idx], self.tile_stage[idx] = self.curriculum.sample(idx.size, rng)
         self.tile_episode[idx] += 1
-        self.write(model, models, idx, ground_geom)
+        self.regenerate(model, models, idx, ground_geom)
 
     def state_dict(self) -> dict:
         return {
@@ -111,4 +150,4 @@ class TerrainTiles:
             setattr(self, k, np.array(state[k]))
         if self.curriculum is not None:
             self.curriculum.load_state_dict(state["curriculum"])
-            self.write(model, models, np.arange(len(self.tile_type)), ground_geom)
+            self.regenerate(model, models, np.arange(len(self.tile_type)), ground_geom)
