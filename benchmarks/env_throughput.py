@@ -2,7 +2,7 @@
 
 For N ∈ {64, 256} (flat ground, Go1-class robot, random actions):
 
-* ``env``  — ``TransformedEnv(LeggedLocomotion, paper_cost_transform)``: ``env.rand_step`` through
+* ``env``  — ``TransformedEnv(LeggedLocomotion, paper_cost_transform)``: random actions through
   TorchRL, i.e. physics + observations + rewards + signals + the 10-constraint cost transform;
 * ``raw``  — ``mujoco.rollout`` stepping the *same* compiled model (same contact sensors, same
   solver options, same threads, same decimation) from the very states and with the very PD
@@ -11,8 +11,13 @@ For N ∈ {64, 256} (flat ground, Go1-class robot, random actions):
 * ``raw mj_step`` — the same inputs through a single-thread ``mj_step`` loop, for reference.
 
 Rows are also given for the contact-solver settings considered for the default (pyramidal cone
-with MuJoCo's default solver vs. elliptic cone with impratio 100 and 100 iterations). The ratio
-``env / raw`` is measured in one run.
+with MuJoCo's default solver vs. elliptic cone with impratio 100 and 100 iterations), with all
+six domain randomisations on, and on rough ground (the five terrain types mixed at their last
+stage, all randomisations on: issue 5's rows, each compared with the flat row of its solver).
+Random actions are N(0, 0.3²) — the initial policy's distribution — unless ``--action-std 0``
+(uniform over the ±10 action box, which makes every robot thrash on the ground: on a height
+field that multiplies contacts far beyond anything training sees). The ratio ``env / raw`` is
+measured in one run.
 
     python benchmarks/env_throughput.py            # ≈ 2 min
     python benchmarks/env_throughput.py --steps 20 # quicker
@@ -50,7 +55,18 @@ SOLVERS = {
 }
 
 
-def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[str, float]:
+def random_action(env, td, std: float):
+    """Gaussian actions N(0, std²) (the initial policy's distribution), or — ``std = 0`` —
+    uniform over the action box (±10: every robot thrashes on the ground)."""
+    if std <= 0:
+        return env.rand_action(td)
+    td["action"] = (torch.randn(env.action_spec.shape) * std).clamp(-10, 10)
+    return td
+
+
+def time_env_and_replay(
+    cfg: LocomotionConfig, steps: int, rounds: int, action_std: float = 0.3
+) -> dict[str, float]:
     """Steps/s of the env and of raw ``mujoco.rollout`` replaying the env's exact physics inputs.
 
     The machine's speed drifts (shared cores), so each of ``rounds`` rounds times ``steps`` env
@@ -62,7 +78,7 @@ def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[
     env = TransformedEnv(env, paper_cost_transform(env))
     td = env.reset()
     for _ in range(3):  # warm-up
-        _, td = env.step_and_maybe_reset(env.rand_action(td))
+        _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
     rollout_fn = core._rollout.rollout
     m = core.model
     models = m if core._dr.models is None else core._dr.models  # per-env models under DR
@@ -78,7 +94,7 @@ def time_env_and_replay(cfg: LocomotionConfig, steps: int, rounds: int) -> dict[
         core._rollout.rollout = recording
         t = time.perf_counter()
         for _ in range(steps):  # as a collector does: step, then reset the envs that are done
-            _, td = env.step_and_maybe_reset(env.rand_action(td))
+            _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
         env_rate = cfg.num_envs * steps / (time.perf_counter() - t)
         core._rollout.rollout = rollout_fn
         t = time.perf_counter()
@@ -155,6 +171,12 @@ def main() -> None:
     p.add_argument(
         "--threads", type=int, default=2, help="mujoco.rollout threads (and torch threads)"
     )
+    p.add_argument(
+        "--action-std",
+        type=float,
+        default=0.3,
+        help="random actions ~ N(0, std²) (0: uniform over the ±10 action box)",
+    )
     args = p.parse_args()
     rows = []
     # torch intra-op threads: 1 is what a collector worker uses (the env's torch work is tiny);
@@ -181,7 +203,7 @@ def main() -> None:
             terrain_stage=stage,
             randomization=DomainRandomization.paper() if dr else DomainRandomization(),
         )
-        res = time_env_and_replay(cfg, args.steps, args.rounds)
+        res = time_env_and_replay(cfg, args.steps, args.rounds, args.action_std)
         label = "flat" if terrain == "flat" else f"{terrain}, stage 9"
         rows.append(
             {"terrain": label, "randomization": "all six" if dr else "off", "solver": solver,
