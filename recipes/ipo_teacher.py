@@ -55,7 +55,7 @@ from torchrl_cmdp.objectives import (  # noqa: E402
     ValueAndCostCriticLoss,
 )
 from torchrl_cmdp.optim import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater  # noqa: E402
-from torchrl_cmdp.runs import MetricsLog, RunFolder, parse_config  # noqa: E402
+from torchrl_cmdp.runs import Budget, MetricsLog, RunFolder, parse_config  # noqa: E402
 
 ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
 
@@ -374,29 +374,20 @@ def main(argv: list[str] | None = None) -> Path:
             },
         )
 
-    def done() -> bool:
-        return (cfg.budget_steps > 0 and steps >= cfg.budget_steps) or (
-            cfg.budget_minutes > 0 and elapsed >= 60 * cfg.budget_minutes
-        )
+    def evaluate(num_envs: int = cfg.eval_envs) -> dict[str, float]:
+        torch.set_num_threads(1)
+        return evaluate_policy(actor, base.config, num_envs=num_envs, seconds=cfg.eval_seconds,
+                               seed=cfg.seed + 1000, limits=cfg.limits, symmetry=symmetry)  # fmt: skip
 
-    if cfg.budget_steps > 0:
-        bar = tqdm(
-            total=cfg.budget_steps, initial=steps, unit="step", unit_scale=True, dynamic_ncols=True
-        )
-    else:
-        bar = tqdm(
-            total=round(60 * cfg.budget_minutes),
-            initial=round(elapsed),
-            unit="s",
-            dynamic_ncols=True,
-        )
+    budget = Budget(cfg.budget_minutes, cfg.budget_steps)
+    bar = budget.progress_bar(elapsed, steps)
     tqdm.write(constraint_line(constraints, None, header=True))
     next_eval = (
         (elapsed // (60 * cfg.eval_every_minutes) + 1) * 60 * cfg.eval_every_minutes
         if cfg.eval_every_minutes > 0
         else float("inf")
     )
-    while not done():
+    while not budget.reached(elapsed, steps):
         t0 = time.perf_counter()
         batch, td = collect(env, actor, td, cfg.steps_per_iteration)
         t1 = time.perf_counter()
@@ -446,21 +437,12 @@ def main(argv: list[str] | None = None) -> Path:
         if elapsed >= next_eval:
             # The learning curve's deterministic evaluations count against the time budget.
             t3 = time.perf_counter()
-            torch.set_num_threads(1)
-            ev = evaluate_policy(
-                actor,
-                base.config,
-                num_envs=cfg.eval_envs,
-                seconds=cfg.eval_seconds,
-                seed=cfg.seed + 1000,
-                limits=cfg.limits,
-                symmetry=symmetry,
-            )
+            ev = evaluate()
             row.update({f"eval/{k}": v for k, v in ev.items()})
             next_eval += 60 * cfg.eval_every_minutes
             elapsed += time.perf_counter() - t3
         metrics.append(row)
-        bar.update(frames if cfg.budget_steps > 0 else round(elapsed) - bar.n)
+        budget.advance(bar, elapsed, steps)
         bar.set_postfix(
             sps=f"{row['steps_per_s']:.0f}",
             R=f"{row['reward']:.2f}",
@@ -474,16 +456,7 @@ def main(argv: list[str] | None = None) -> Path:
     checkpoint()
 
     # --- final deterministic evaluation → report card, plots, video
-    torch.set_num_threads(1)
-    final = evaluate_policy(
-        actor,
-        base.config,
-        num_envs=cfg.eval_envs,
-        seconds=cfg.eval_seconds,
-        seed=cfg.seed + 1000,
-        limits=cfg.limits,
-        symmetry=symmetry,
-    )
+    final = evaluate()
     (run.path / "eval.json").write_text(json.dumps(final, indent=2))
     write_report(
         run,

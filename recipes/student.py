@@ -35,14 +35,13 @@ from ipo_teacher import TeacherConfig, make_agent, make_env, rng_state, set_rng_
 from torchrl.envs import InitTracker  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from torchrl.modules import set_recurrent_mode  # noqa: E402
-from tqdm import tqdm  # noqa: E402
 
 import envs  # noqa: E402
 from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.modules import StudentActor  # noqa: E402
-from torchrl_cmdp.runs import MetricsLog, RunFolder, parse_config  # noqa: E402
+from torchrl_cmdp.runs import Budget, MetricsLog, RunFolder, parse_config  # noqa: E402
 
 
 @dataclass
@@ -208,16 +207,11 @@ def main(argv: list[str] | None = None) -> Path:
             },
         )  # fmt: skip
 
-    def done() -> bool:
-        return (cfg.budget_steps > 0 and steps >= cfg.budget_steps) or (
-            cfg.budget_minutes > 0 and elapsed >= 60 * cfg.budget_minutes
-        )
+    budget = Budget(cfg.budget_minutes, cfg.budget_steps)
 
     frames = cfg.num_envs * cfg.steps_per_iteration
-    total = cfg.budget_steps if cfg.budget_steps > 0 else round(60 * cfg.budget_minutes)
-    bar = tqdm(total=total, initial=steps if cfg.budget_steps > 0 else round(elapsed),
-               unit="step" if cfg.budget_steps > 0 else "s", dynamic_ncols=True)  # fmt: skip
-    while not done():
+    bar = budget.progress_bar(elapsed, steps)
+    while not budget.reached(elapsed, steps):
         t0 = time.perf_counter()
         beta = max(0.0, 1.0 - it / max(1, cfg.beta_iterations))
         batch, td = collect(env, student, teacher, td, cfg.steps_per_iteration, beta, gen)
@@ -247,7 +241,7 @@ def main(argv: list[str] | None = None) -> Path:
             "falls": float(nxt["terminated"].sum()),
         }  # fmt: skip
         metrics.append(row)
-        bar.update(frames if cfg.budget_steps > 0 else round(elapsed) - bar.n)
+        budget.advance(bar, elapsed, steps)
         bar.set_postfix(beta=f"{beta:.2f}", a=f"{row['loss/action']:.4f}", l=f"{row['loss/latent']:.4f}",
                         err=f"{row['tracking_error']:.3f}")  # fmt: skip
         if it % cfg.checkpoint_every == 0:

@@ -136,3 +136,14 @@ def test_metrics_log_grows_columns_and_truncates_for_resume(tmp_path):
     assert [
         r["iteration"] for r in MetricsLog(tmp_path / "metrics.csv", torchrl_loggers=False).rows
     ] == [1, 2]
+
+
+def test_budget_ends_at_the_first_limit_reached():
+    from torchrl_cmdp.runs import Budget
+
+    both = Budget(minutes=1.0, steps=100)
+    assert not both.reached(59.0, 99)
+    assert both.reached(60.0, 0) and both.reached(0.0, 100)
+    assert Budget(0, 100).reached(1e9, 99) is False  # no time limit
+    with pytest.raises(ValueError, match="budget_minutes"):
+        Budget(0, 0)

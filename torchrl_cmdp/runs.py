@@ -40,7 +40,7 @@ from typing import Any
 
 from torchrl_cmdp.checkpoint import run_metadata
 
-__all__ = ["MetricsLog", "RunFolder", "field_docs", "parse_config"]
+__all__ = ["Budget", "MetricsLog", "RunFolder", "field_docs", "parse_config"]
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -152,6 +152,36 @@ def _from_dict(cls, saved: Mapping[str, Any], hints) -> Any:
             continue
         values[k] = tuple(v) if typing.get_origin(hints[k]) is tuple else v
     return cls(**values)
+
+
+class Budget:
+    """A training budget in wall-clock minutes and/or env steps (0 = no limit; the first reached
+    ends training) with its progress bar: steps when a step budget is set (reproducible to the
+    bit), else seconds."""
+
+    def __init__(self, minutes: float, steps: int) -> None:
+        if minutes <= 0 and steps <= 0:
+            raise ValueError("Budget: give 'budget_minutes' > 0 and/or 'budget_steps' > 0.")
+        self.minutes, self.steps = float(minutes), int(steps)
+
+    def reached(self, elapsed_s: float, steps: int) -> bool:
+        return (self.steps > 0 and steps >= self.steps) or (
+            self.minutes > 0 and elapsed_s >= 60 * self.minutes
+        )
+
+    def progress_bar(self, elapsed_s: float, steps: int):
+        from tqdm import tqdm
+
+        if self.steps > 0:
+            return tqdm(
+                total=self.steps, initial=steps, unit="step", unit_scale=True, dynamic_ncols=True
+            )
+        return tqdm(
+            total=round(60 * self.minutes), initial=round(elapsed_s), unit="s", dynamic_ncols=True
+        )
+
+    def advance(self, bar, elapsed_s: float, steps: int) -> None:
+        bar.update((steps if self.steps > 0 else round(elapsed_s)) - bar.n)
 
 
 class RunFolder:
