@@ -206,14 +206,20 @@ class LocomotionCore:
                 f"LocomotionCore.load_state_dict: state is for (num_envs, nstate) = "
                 f"{tuple(state.get('shape', ()))}, this env has {(self.N, self.nstate)}."
             )
-        missing = [k for k in (*self.DYNAMIC_STATE, "rng") if k not in state]
+        # entries added after the first checkpoints, meaningful only with features that were
+        # off then (randomisation, latency, terrain tiles): absent, the current value stays
+        later = {"randomization", "target_queue", "trav_sum", "trav_count", "tiles"}
+        missing = [k for k in (*self.DYNAMIC_STATE, "rng") if k not in state and k not in later]
         if missing:
             raise KeyError(f"LocomotionCore.load_state_dict: state lacks {missing}.")
         for k in self.DYNAMIC_STATE:
-            setattr(self, k, copy.deepcopy(state[k]))
+            if k in state:
+                setattr(self, k, copy.deepcopy(state[k]))
         self.rng.bit_generator.state = copy.deepcopy(state["rng"])
         self._dr.apply(self.randomization, np.arange(self.N))  # the models follow the values
-        if self.tiles is not None:  # tiles are rebuilt from (type, stage, episode)
+        if (
+            self.tiles is not None and state.get("tiles") is not None
+        ):  # rebuilt from (type, stage, episode)
             self.tiles.load_state_dict(state["tiles"], self.model, self._dr.models, self._floor)
 
     # ------------------------------------------------------------------ layout

@@ -125,11 +125,9 @@ class TeacherConfig:
     """k_c of the tracking reward."""
     k_smoothness: float = 0.06
     """k_s of the smoothness reward."""
-    torque_scale: float = 0.2
-    """s_τ in k_τ = s_τ·k̂_τ·m̄/m — the one reward knob the paper adjusts per robot. At s_τ = 1
-    the Go1 pays 3.3 per step for torque just standing (tracking error costs 7.4): a 25-min run
-    learned to turn on the spot (ω_z correlation 0.97) but not to walk (v_x correlation 0.10);
-    see benchmarks/results/teacher_default/README.md."""
+    torque_scale: float = 1.0
+    """s_τ in k_τ = s_τ·k̂_τ·m̄/m — the one reward knob the paper adjusts per robot (0.2 learned
+    slower here: benchmarks/results/teacher_default/README.md)."""
     command_vx: tuple[float, float] = (-1.0, 1.0)
     """Forward velocity command range (m/s)."""
     command_vy: tuple[float, float] = (-0.5, 0.5)
