@@ -66,7 +66,7 @@ def test_smoke_run_writes_every_artefact(reference_run):
     )
     assert "git_commit" in cfg
     rows = _rows(run)
-    assert len(rows) == 6 and int(rows[-1]["env_steps"]) == 64 * 16 * 6
+    assert len(rows) == 6 and float(rows[-1]["env_steps"]) == 64 * 16 * 6
     report = (run / "report.md").read_text()
     for needle in (
         "| joint_position |",
