@@ -8,7 +8,9 @@
 * :class:`MetricsLog` keeps one row per iteration in ``metrics.csv`` (rewritten atomically, so a
   kill never leaves half a row; columns may appear later, e.g. periodic evaluations), truncates
   it to a checkpoint's iteration on resume, and forwards every scalar to torchrl's loggers
-  (``CSVLogger``; ``TensorboardLogger`` too when ``tensorboard`` is installed).
+  (``CSVLogger``; ``TensorboardLogger`` too when ``tensorboard`` is installed). Those append, so
+  after a resume they repeat the iterations redone since the checkpoint; ``metrics.csv`` is the
+  record (truncated to the checkpoint, then continued).
 
 Example:
     >>> from dataclasses import dataclass
