@@ -28,3 +28,6 @@ lint: install
 
 demo: install
 	$(BIN)/python recipes/cmdp_demo.py
+
+train: install
+	$(BIN)/python recipes/ipo_teacher.py
