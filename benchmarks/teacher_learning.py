@@ -82,9 +82,7 @@ def main() -> None:
         a.legend(fontsize=7)
     save_plot(fig, "teacher_learning")
     write_csv(out, "teacher_learning")
-    finals = [
-        e for e in out if e["wall_min"] == max(x["wall_min"] for x in out if x["seed"] == e["seed"])
-    ]
+    finals = list({e["seed"]: e for e in out}.values())  # each seed's last row: its final eval
     notes = "\n".join(
         f"- seed {e['seed']}: final tracking error {e['tracking_error']:.3f} at {e['wall_min']:.1f} min "
         f"(goal ≤ {GOAL}: {'✓' if e['tracking_error'] <= GOAL else '✗'}), gait {e['gait_pattern']:.3f} "
