@@ -515,19 +515,8 @@ class LocomotionCore:
             idx = np.flatnonzero(resample)
             self._sample_commands(idx)
             self.next_resample[idx] += cfg.command_resample_s
-        obs = self._observe(
-            None,
-            gravity_b,
-            ang_vel_b,
-            q,
-            dq,
-            phase,
-            base_height,
-            lin_vel_b,
-            body_contact,
-            foot_impulse,
-            foot_pos,
-        )
+        obs = self._observe(None, gravity_b, ang_vel_b, q, dq, phase, base_height, lin_vel_b,
+                            body_contact, foot_impulse, foot_pos)  # fmt: skip
         return {
             **obs,
             "reward": r_track + r_torque + r_smooth,

@@ -123,6 +123,14 @@ def plot_run(
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
+    def save(fig, ax, name: str) -> Path:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(plots / name, dpi=110)
+        plt.close(fig)
+        return plots / name
+
     curriculum = sorted(
         {k for r in rows for k in r if k.startswith("curriculum/") and k != "curriculum/mean_stage"}
     )
@@ -132,23 +140,13 @@ def plot_run(
             ax.step(*series(k), where="post", label=k.split("/", 1)[1])
         ax.plot(*series("curriculum/mean_stage"), "k:", lw=1, label="mean stage played")
         ax.set(xlabel="wall time (min)", ylabel="stage cap N_max", title="terrain curriculum")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        paths.append(plots / "curriculum.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        paths.append(save(fig, ax, "curriculum.png"))
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
     for k in ("tracking", "torque", "smoothness"):
         ax.plot(*series(f"reward/{k}"), label=k)
     ax.set(xlabel="wall time (min)", ylabel="reward term per step", title="reward terms")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    paths.append(plots / "reward_terms.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save(fig, ax, "reward_terms.png"))
     return paths
 
 
