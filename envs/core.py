@@ -20,6 +20,7 @@ import numpy as np
 from mujoco import rollout
 
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
+from envs.measures import command_progress, gravity_in_body
 from envs.randomization import Randomizer, observation_noise_scale
 from envs.robots import (
     FLOOR_GEOM,
@@ -35,13 +36,6 @@ from envs.terrain.tiles import TerrainTiles
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
-def gravity_in_body(q: np.ndarray) -> np.ndarray:
-    """World −z expressed in the body frame, ``R(q)ᵀ(0, 0, −1)``, for ``[..., 4]`` quaternions."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return -np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)
-
-
 class LocomotionCore:
     """N simulations of one robot tracking velocity commands, with the paper's signals.
 
@@ -54,9 +48,6 @@ class LocomotionCore:
         self.spec = get_robot(config.robot)
         N = config.num_envs
         self.tiles = TerrainTiles(config) if config.terrain != "flat" else None
-        self.terrain = self.tiles.field if self.tiles is not None else None
-        self._spawn_xy = self.tiles.spawn_xy if self.tiles is not None else None
-        self.curriculum = self.tiles.curriculum if self.tiles is not None else None
         self.trav_sum, self.trav_count = np.zeros(N), np.zeros(N, dtype=np.int64)
         mj_spec = build_mjcf(
             self.spec, timestep=config.sim_dt, floor=self.terrain is None, **config.solver
@@ -242,6 +233,20 @@ class LocomotionCore:
         return obs, priv
 
     # ------------------------------------------------------------------ terrain
+    @property
+    def terrain(self):
+        """The height field of every env's tile (``None`` on the flat plane)."""
+        return self.tiles.field if self.tiles is not None else None
+
+    @property
+    def curriculum(self):
+        """The terrain curriculum (``None`` unless ``terrain_curriculum`` is on)."""
+        return self.tiles.curriculum if self.tiles is not None else None
+
+    @property
+    def _spawn_xy(self):
+        return self.tiles.spawn_xy if self.tiles is not None else None
+
     def terrain_height(self, xy: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Terrain height (MuJoCo's own surface) at world points ``xy [n, ..., 2]`` of the envs
         ``rows`` (``None``: all N, or any points when every env shares one model)."""
@@ -454,13 +459,10 @@ class LocomotionCore:
         body_contact = (contact_sub.any(1) @ self._geom_to_body) > 0
 
         # --- rewards
-        # traversability (Lee et al. 2020): progress along the commanded direction / command
-        c_xy = self.command[:, :2]
-        speed2 = (c_xy**2).sum(1)
-        moving = speed2 >= 0.01  # ‖c_xy‖ ≥ 0.1 m/s: a direction to progress along
-        progress = np.clip((lin_vel_b[:, :2] * c_xy).sum(1) / np.maximum(speed2, 1e-12), 0, 1)
-        self.trav_sum += np.where(moving, progress, 0.0)
-        self.trav_count += moving
+        if self.curriculum is not None:  # the episode's traversability, reported at its reset
+            progress, moving = command_progress(self.command[:, :2], lin_vel_b[:, :2])
+            self.trav_sum += np.where(moving, progress, 0.0)
+            self.trav_count += moving
         err_xy = ((self.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
         err_wz = (self.command[:, 2] - ang_vel_b[:, 2]) ** 2
         if cfg.tracking_kernel == "l2":

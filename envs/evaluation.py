@@ -32,6 +32,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from envs.config import LocomotionConfig
 from envs.constraints import paper_constraints, paper_cost_transform
 from envs.locomotion import LeggedLocomotion
+from envs.measures import command_progress
 
 __all__ = ["evaluate_policy", "traversability", "summarize_rollout"]
 
@@ -42,13 +43,12 @@ def traversability(command: torch.Tensor, lin_vel: torch.Tensor, min_speed: floa
     Per step ``clip(v_xy·ĉ / ‖c_xy‖, 0, 1)``, averaged over steps whose planar command is at least
     ``min_speed`` (turn-in-place commands carry no direction); NaN when there are none.
     """
-    c, v = command[..., :2], lin_vel[..., :2]
-    speed = c.norm(dim=-1)
-    keep = speed >= min_speed
-    if not keep.any():
-        return float("nan")
-    progress = (v * c).sum(-1)[keep] / speed[keep] ** 2
-    return float(progress.clamp(0, 1).mean())
+    progress, keep = command_progress(
+        np.asarray(command[..., :2], dtype=np.float64),
+        np.asarray(lin_vel[..., :2], dtype=np.float64),
+        min_speed,
+    )
+    return float(progress[keep].mean()) if keep.any() else float("nan")
 
 
 def summarize_rollout(

@@ -12,13 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
-if "MUJOCO_GL" not in os.environ:  # see ipo_teacher.py
-    import ctypes.util
+from torchrl_cmdp.headless import choose_mujoco_gl
 
-    os.environ["MUJOCO_GL"] = "osmesa" if ctypes.util.find_library("OSMesa") else "disable"
+choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where installed, else off
 
 import torch  # noqa: E402
 from ipo_teacher import TeacherConfig, make_agent, make_env  # noqa: E402

@@ -21,17 +21,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-# Headless rendering for the evaluation video: OSMesa where Debian's libosmesa6 is installed,
-# else rendering off (a wrong MUJOCO_GL breaks `import mujoco` itself).
-if "MUJOCO_GL" not in os.environ:
-    import ctypes.util
+from torchrl_cmdp.headless import choose_mujoco_gl
 
-    os.environ["MUJOCO_GL"] = "osmesa" if ctypes.util.find_library("OSMesa") else "disable"
+choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where installed, else off
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

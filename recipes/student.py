@@ -19,15 +19,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-if "MUJOCO_GL" not in os.environ:  # see ipo_teacher.py
-    import ctypes.util
+from torchrl_cmdp.headless import choose_mujoco_gl
 
-    os.environ["MUJOCO_GL"] = "osmesa" if ctypes.util.find_library("OSMesa") else "disable"
+choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where installed, else off
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
