@@ -302,6 +302,19 @@ class LocomotionCore:
                 self._last_obs[key][idx] = value
         return self._last_obs
 
+    def stagger_episodes(self) -> None:
+        """Spreads the envs over their episodes: a random time-limit count in
+        ``[0, max_episode_steps)`` and a random time to the next command resample.
+
+        After a synchronous reset every env times out and resamples its command at the same step,
+        so each batch holds one episode phase and the returns have a sawtooth; legged_gym starts
+        training the same way (``init_at_random_ep_len``). The gait clock is left at 0.
+        """
+        self.step_count[:] = self.rng.integers(0, self.cfg.max_episode_steps, self.N)
+        self.next_resample[:] = self.episode_time + self.rng.uniform(
+            0.0, self.cfg.command_resample_s, self.N
+        )
+
     def _sample_commands(self, idx: np.ndarray) -> None:
         c = self.cfg
         lo = np.array([c.command_vx[0], c.command_vy[0], c.command_wz[0]])

@@ -83,8 +83,9 @@ class TeacherConfig:
     """IPO's log-barrier t (paper: 100)."""
     alpha: float = 0.02
     """Adaptive-threshold margin α (paper: 0.02)."""
-    max_kl: float = 0.01
-    """Trust region δ (TRPO-based methods)."""
+    max_kl: float = 0.02
+    """Trust region δ (TRPO-based methods). Every step of the 0.01 runs was accepted at its full
+    natural-gradient length, i.e. δ bound the step; the mean's step scales with √δ·σ."""
     fvp_subsample: float = 0.2
     """Fraction of the batch used for Fisher-vector products (TRPO-based methods)."""
     cg_iters: int = 10
@@ -103,6 +104,9 @@ class TeacherConfig:
     """Critic regression passes per iteration."""
     critic_minibatch: int = 4096
     """Critic minibatch size."""
+    stagger_episodes: bool = True
+    """Start training with the envs spread over their episodes (random time-limit count and
+    command-resample time), so timeouts and command changes are not synchronous."""
     init_std: float = 0.3
     """Initial action std (state independent; 0.6 drowned the signal in jitter here)."""
     actor_cells: tuple[int, ...] = (256, 128, 64)
@@ -332,6 +336,8 @@ def main(argv: list[str] | None = None) -> Path:
     metrics = MetricsLog(run.path / "metrics.csv")
     it, steps, elapsed = 0, 0, 0.0
     td = env.reset()
+    if cfg.stagger_episodes:  # a resumed run restores these counters below
+        core.stagger_episodes()
     if resume:
         ck = load_checkpoint(run.checkpoint, required=["iteration", "actor", "env", "carrier"])
         actor.load_state_dict(ck["actor"])
