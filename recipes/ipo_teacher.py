@@ -71,6 +71,9 @@ class TeacherConfig:
     budget_steps: int = 0
     """Env-step budget; 0 = no limit. With both set, the first reached ends training. A
     step budget makes a run reproducible to the bit (a time budget depends on the machine)."""
+    decimation: int = 4
+    """Physics steps (5 ms) per policy step: 4 = 50 Hz, 2 = the paper's 100 Hz (README: policy
+    rate)."""
     num_envs: int = 512
     """Parallel simulations."""
     steps_per_iteration: int = 24
@@ -107,8 +110,10 @@ class TeacherConfig:
     stagger_episodes: bool = True
     """Start training with the envs spread over their episodes (random time-limit count and
     command-resample time), so timeouts and command changes are not synchronous."""
-    init_std: float = 0.3
-    """Initial action std (state independent; 0.6 drowned the signal in jitter here)."""
+    init_std: float = 0.1
+    """Initial action std (state independent). From 0.3 the first ~8 min went into shrinking it
+    to 0.1 while the mean barely moved (benchmarks/results/teacher_default/README.md); 0.6
+    drowned the signal in jitter."""
     actor_cells: tuple[int, ...] = (256, 128, 64)
     """Hidden layers of the actor MLP."""
     critic_cells: tuple[int, ...] = (256, 128, 64)
@@ -190,6 +195,7 @@ def make_env(cfg: TeacherConfig, num_envs: int, seed: int) -> TransformedEnv:
         robot=cfg.robot,
         num_envs=num_envs,
         seed=seed,
+        decimation=cfg.decimation,
         tracking_kernel=cfg.tracking_kernel,
         k_tracking=cfg.k_tracking,
         k_smoothness=cfg.k_smoothness,

@@ -47,3 +47,27 @@ def test_state_of_another_batch_size_is_refused():
     del bad["command"]
     with pytest.raises(KeyError, match="command"):
         a.load_state_dict(bad)
+
+
+def test_stagger_episodes_spreads_timeouts_and_command_changes():
+    cfg = envs.LocomotionConfig(num_envs=16, seed=1, command_resample_s=0.1, episode_length_s=0.2)
+    core = envs.LocomotionCore(cfg)
+    core.reset()
+    core.stagger_episodes()
+    T, dt = cfg.max_episode_steps, cfg.decimation * cfg.sim_dt
+    counts = core.step_count.copy()
+    assert counts.min() >= 0 and counts.max() < T and len(set(counts.tolist())) > 1
+    resample_at = core.next_resample.copy()
+    assert (resample_at > 0).all() and (resample_at <= cfg.command_resample_s).all()
+    first_timeout = np.full(16, -1)
+    first_change = np.full(16, -1)
+    cmd = core.command.copy()
+    for t in range(1, T + 1):
+        out = core.step(np.zeros((16, core.nj)))
+        first_timeout[(first_timeout < 0) & out["truncated"]] = t
+        changed = (core.command != cmd).any(1)
+        first_change[(first_change < 0) & changed] = t
+    # env i times out after T − count_i steps and changes command at its own resample time
+    np.testing.assert_array_equal(first_timeout, T - counts)
+    np.testing.assert_array_equal(first_change, np.ceil(resample_at / dt - 1e-9).astype(int))
+    assert len(set(first_change.tolist())) > 1
