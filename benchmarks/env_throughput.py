@@ -189,6 +189,7 @@ def main() -> None:
         + [(n, default, 2, "flat", False) for n in (64, 256)]
         + [(n, default, 1, "flat", True) for n in (64, 256)]
         + [(n, default, 1, "mixed", True) for n in (64, 256)]
+        + [(n, default, 1, "mixed, 10 cm", True) for n in (64, 256)]
         + [(n, PYRAMIDAL, 1, "mixed, 10 cm", True) for n in (64, 256)]
     )
     for n, solver, torch_threads, terrain, dr in tqdm(configs, desc="configs"):

@@ -114,6 +114,10 @@ class TeacherConfig:
     """Initial action std (state independent). From 0.3 the first ~8 min went into shrinking it
     to 0.1 while the mean barely moved (benchmarks/results/teacher_default/README.md); 0.6
     drowned the signal in jitter."""
+    min_std: float = 0.1
+    """Floor of the action std. Without it the std fell to 0.05 within 20 min and, the TRPO step
+    being KL-bounded (mean step ∝ σ√δ), the mean's steps shrank with it; at 0.1 the stochastic
+    policy still met every limit in the 0.3-std runs (orthogonal velocity 0.29 < 0.35)."""
     actor_cells: tuple[int, ...] = (256, 128, 64)
     """Hidden layers of the actor MLP."""
     critic_cells: tuple[int, ...] = (256, 128, 64)
@@ -220,6 +224,7 @@ def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, M
         latent_dim=cfg.latent_dim,
         actor_cells=cfg.actor_cells,
         init_std=cfg.init_std,
+        min_std=cfg.min_std,
     )
     width = core.obs_dim + core.priv_dim
     value = ValueOperator(

@@ -103,3 +103,24 @@ def test_student_gru_carries_hidden_state_like_torch_gru():
     ref_gru.load_state_dict(gru_module.gru.state_dict())
     seq, _ = ref_gru(obs.unsqueeze(0))
     torch.testing.assert_close(torch.cat(latents), to_latent(seq[0]), atol=1e-5, rtol=1e-5)
+
+
+def test_teacher_actor_std_floor_clamps_and_stops_the_std_gradient():
+    from tensordict import TensorDict
+
+    from torchrl_cmdp.modules import TeacherActor
+
+    actor = TeacherActor(obs_dim=5, privileged_dim=3, action_dim=2, init_std=0.2, min_std=0.1)
+    td = TensorDict({"observation": torch.randn(4, 5), "privileged": torch.randn(4, 3)}, [4])
+    log_std = actor.net.head.scale.state_independent_scale
+    assert torch.allclose(actor(td.clone())["scale"], torch.full((4, 2), 0.2))
+    with torch.no_grad():
+        log_std.copy_(torch.tensor([torch.log(torch.tensor(0.05)), torch.log(torch.tensor(0.3))]))
+    out = actor(td.clone())
+    torch.testing.assert_close(out["scale"][0], torch.tensor([0.1, 0.3]))  # hand values
+    out["scale"].sum().backward()
+    assert log_std.grad[0] == 0 and log_std.grad[1] == pytest.approx(4 * 0.3, rel=1e-5)
+    with pytest.raises(ValueError, match="init_std.*min_std"):
+        TeacherActor(obs_dim=5, privileged_dim=3, action_dim=2, init_std=0.05, min_std=0.1)
+    with pytest.raises(ValueError, match="min_std"):
+        TeacherActor(obs_dim=5, privileged_dim=3, action_dim=2, min_std=0.0)

@@ -28,8 +28,11 @@ def _check_positive(name: str, value: float) -> None:
 class GaussianHead(nn.Module):
     """``x ↦ (loc, scale)`` with ``loc = MLP(x)`` and a learned, state-independent ``scale``.
 
-    The std is ``exp(log_std)`` with ``log_std`` initialised to ``log(init_std)`` (tensordict's
-    :class:`~tensordict.nn.AddStateIndependentNormalScale`), as in the paper's Gaussian policy.
+    The std is ``max(exp(log_std), min_std)`` with ``log_std`` initialised to ``log(init_std)``
+    (tensordict's :class:`~tensordict.nn.AddStateIndependentNormalScale`), as in the paper's
+    Gaussian policy. ``min_std`` is an exploration floor: under a KL trust region the mean's step
+    scales with the std (KL = Δμ²/2σ² per dimension), so a collapsed std also stalls the mean;
+    at the floor the std gets no gradient and the whole KL budget goes to the mean.
     """
 
     def __init__(
@@ -39,9 +42,13 @@ class GaussianHead(nn.Module):
         num_cells: Sequence[int] = (256, 128, 64),
         activation_class: type[nn.Module] = nn.ELU,
         init_std: float = 0.3,
+        min_std: float = 1e-4,
     ) -> None:
         super().__init__()
         _check_positive("init_std", init_std)
+        _check_positive("min_std", min_std)
+        if init_std < min_std:
+            raise ValueError(f"'init_std' ({init_std}) must be >= 'min_std' ({min_std}).")
         self.mean = MLP(
             in_features=in_features,
             out_features=action_dim,
@@ -53,7 +60,10 @@ class GaussianHead(nn.Module):
             self.mean[-1].weight.mul_(0.01)
             self.mean[-1].bias.zero_()
         self.scale = AddStateIndependentNormalScale(
-            action_dim, scale_mapping="exp", init_value=float(torch.tensor(init_std).log())
+            action_dim,
+            scale_mapping="exp",
+            scale_lb=min_std,
+            init_value=float(torch.tensor(init_std).log()),
         )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -75,6 +85,7 @@ class TeacherActorNet(nn.Module):
         actor_cells: Sequence[int] = (256, 128, 64),
         activation_class: type[nn.Module] = nn.ELU,
         init_std: float = 0.3,
+        min_std: float = 1e-4,
     ) -> None:
         super().__init__()
         self.encoder = MLP(
@@ -84,7 +95,7 @@ class TeacherActorNet(nn.Module):
             activation_class=activation_class,
         )
         self.head = GaussianHead(
-            obs_dim + latent_dim, action_dim, actor_cells, activation_class, init_std
+            obs_dim + latent_dim, action_dim, actor_cells, activation_class, init_std, min_std
         )
 
     def forward(self, obs: torch.Tensor, privileged: torch.Tensor):
@@ -123,6 +134,7 @@ def make_gaussian_actor(
     num_cells: Sequence[int] = (256, 128, 64),
     activation_class: type[nn.Module] = nn.ELU,
     init_std: float = 0.3,
+    min_std: float = 1e-4,
     spec=None,
 ) -> ProbabilisticActor:
     """A torchrl ``ProbabilisticActor``: Normal(MLP(in_keys), exp(log_std)) with log-prob output.
@@ -134,7 +146,7 @@ def make_gaussian_actor(
         torch.Size([3, 2])
     """
     in_keys = [in_keys] if isinstance(in_keys, str) else list(in_keys)
-    head = GaussianHead(in_features, action_dim, num_cells, activation_class, init_std)
+    head = GaussianHead(in_features, action_dim, num_cells, activation_class, init_std, min_std)
     module = TensorDictModule(ConcatInputs(head), in_keys=in_keys, out_keys=["loc", "scale"])
     return ProbabilisticActor(**_probabilistic(module, spec))
 
@@ -164,6 +176,7 @@ class TeacherActor(ProbabilisticActor):
         actor_cells: Sequence[int] = (256, 128, 64),
         activation_class: type[nn.Module] = nn.ELU,
         init_std: float = 0.3,
+        min_std: float = 1e-4,
         observation_key: NestedKey = "observation",
         privileged_key: NestedKey = "privileged",
         latent_key: NestedKey = "latent",
@@ -178,6 +191,7 @@ class TeacherActor(ProbabilisticActor):
             actor_cells=actor_cells,
             activation_class=activation_class,
             init_std=init_std,
+            min_std=min_std,
         )
         module = TensorDictModule(
             net, in_keys=[observation_key, privileged_key], out_keys=["loc", "scale", latent_key]
