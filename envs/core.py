@@ -71,14 +71,10 @@ class LocomotionCore:
 
         # --- static quantities
         self.q_nominal = np.asarray(self.spec.nominal_pose, dtype=np.float64)
-        self.kp = np.broadcast_to(np.asarray(self.spec.kp, dtype=np.float64), (self.nj,)).copy()
-        self.kd = np.broadcast_to(np.asarray(self.spec.kd, dtype=np.float64), (self.nj,)).copy()
-        self.torque_limits = np.broadcast_to(
-            np.asarray(self.spec.torque_limits, float), (self.nj,)
-        ).copy()
-        self.velocity_limits = np.broadcast_to(
-            np.asarray(self.spec.velocity_limits, float), (self.nj,)
-        ).copy()
+        per_joint = lambda v: np.broadcast_to(np.asarray(v, np.float64), (self.nj,)).copy()  # noqa: E731
+        self.kp, self.kd = per_joint(self.spec.kp), per_joint(self.spec.kd)
+        self.torque_limits = per_joint(self.spec.torque_limits)
+        self.velocity_limits = per_joint(self.spec.velocity_limits)
         self.joint_pos_ranges = np.asarray(self.spec.semantic_joint_ranges(), dtype=np.float64)
         self.nominal_height = float(self.spec.nominal_base_height)
         self.mass = float(m.body_mass.sum())
@@ -105,12 +101,8 @@ class LocomotionCore:
         self._ctrl_low = np.where(limited, ctrl_range[:, 0], -np.inf)
         self._ctrl_high = np.where(limited, ctrl_range[:, 1], np.inf)
         s = sensor_slices(m)
-        self._s_quat, self._s_gyro, self._s_linvel, self._s_pos = (
-            s["trunk_quat"],
-            s["trunk_gyro"],
-            s["trunk_linvel"],
-            s["trunk_pos"],
-        )
+        self._s_quat, self._s_gyro = s["trunk_quat"], s["trunk_gyro"]
+        self._s_linvel, self._s_pos = s["trunk_linvel"], s["trunk_pos"]
         feet = [foot_sensor_names(leg) for leg in self.spec.leg_names]
         self._s_fpos = np.stack([np.arange(s[f["pos"]].start, s[f["pos"]].stop) for f in feet])
         self._s_fvel = np.stack([np.arange(s[f["vel"]].start, s[f["vel"]].stop) for f in feet])
@@ -303,13 +295,9 @@ class LocomotionCore:
         return self._last_obs
 
     def stagger_episodes(self) -> None:
-        """Spreads the envs over their episodes: a random time-limit count in
-        ``[0, max_episode_steps)`` and a random time to the next command resample.
-
-        After a synchronous reset every env times out and resamples its command at the same step,
-        so each batch holds one episode phase and the returns have a sawtooth; legged_gym starts
-        training the same way (``init_at_random_ep_len``). The gait clock is left at 0.
-        """
+        """Spreads the envs over their episodes (random time-limit count in ``[0, max_episode_steps)``
+        and time to the next command resample): after a synchronous reset all envs time out and
+        change command together (legged_gym: ``init_at_random_ep_len``). The gait clock stays."""
         self.step_count[:] = self.rng.integers(0, self.cfg.max_episode_steps, self.N)
         self.next_resample[:] = self.episode_time + self.rng.uniform(
             0.0, self.cfg.command_resample_s, self.N
