@@ -3,7 +3,8 @@
 :func:`evaluate_policy` runs ``num_envs`` copies of the task for ``seconds`` with the policy's
 mean action (torchrl's ``ExplorationType.DETERMINISTIC``) and returns per-step averages:
 
-* ``tracking_error`` — E[‖cmd_vxy − v_xy‖² + (cmd_ωz − ω_z)²] (the paper's metric);
+* ``tracking_error`` — E[‖cmd_vxy − v_xy‖² + (cmd_ωz − ω_z)²] (the paper's metric), and its
+  parts ``tracking_error/vx``, ``/vy``, ``/wz``;
 * ``cost/<name>`` — each constraint's per-step cost, in the unit of its limit ``D``;
 * ``reward/<term>`` — the reward terms; ``torque_sq`` = E‖τ‖² (N²m²) and ``smoothness`` =
   E[‖Δq_des‖² + ‖Δ²q_des‖²] (rad²), recovered from the rewards through their coefficients;
@@ -62,6 +63,11 @@ def summarize_rollout(
         "tracking_error": float(nxt["signals", "tracking_error"].mean()),
         "reward": float(nxt["reward"].mean()),
     }
+    # its three parts: which command component the policy does not follow yet
+    sig = nxt["signals"]
+    vel = torch.cat([sig["base_lin_vel"][..., :2], sig["base_ang_vel"][..., 2:]], -1)
+    part = ((sig["command"] - vel) ** 2).reshape(-1, 3).mean(0).tolist()
+    out.update({f"tracking_error/{k}": v for k, v in zip(("vx", "vy", "wz"), part)})
     cost = nxt["cost"].reshape(-1, len(constraint_names)).mean(0)
     out.update({f"cost/{n}": float(c) for n, c in zip(constraint_names, cost.tolist())})
     for k in ("tracking", "torque", "smoothness"):

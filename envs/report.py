@@ -272,6 +272,11 @@ def write_report(
         "| metric | value |",
         "|---|---|",
         f"| tracking error E[‖cmd_vxy − v_xy‖² + (cmd_ωz − ω_z)²] | {final['tracking_error']:.4f} (standing still ≈ 0.74) |",
+        "| its parts (cmd_vx − v_x)², (cmd_vy − v_y)², (cmd_ωz − ω_z)² | "
+        + " / ".join(
+            f"{final.get(f'tracking_error/{k}', float('nan')):.4f}" for k in ("vx", "vy", "wz")
+        )
+        + " (standing still ≈ 0.33 / 0.08 / 0.33) |",
         f"| reward per step | {final['reward']:.4f} |",
         f"| reward terms: tracking / torque / smoothness | {final['reward/tracking']:.4f} / {final['reward/torque']:.4f} / {final['reward/smoothness']:.4f} |",
         f"| torque E‖τ‖² (N²m²) | {final['torque_sq']:.2f} |",

@@ -26,6 +26,10 @@ def test_standing_policy_scores_the_command_distribution_and_satisfies_static_co
     m = evaluate_policy(actor, base.config, num_envs=16, seconds=2.0, seed=3)
     # standing still: E‖c_xy‖² + E c_wz² = (1/3 + 1/12) + 1/3 = 0.75 for the default ranges
     assert 0.5 < m["tracking_error"] < 1.0
+    parts = [m[f"tracking_error/{k}"] for k in ("vx", "vy", "wz")]
+    assert math.isclose(sum(parts), m["tracking_error"], rel_tol=1e-5)  # the metric's three parts
+    # standing still, each part ≈ E[c²] of its range: 1/3, 1/12, 1/3 (16 envs × 2 s: loose)
+    assert 0.15 < parts[0] < 0.55 and 0.02 < parts[1] < 0.17 and 0.15 < parts[2] < 0.55
     assert m["cost/joint_position"] == 0 and m["cost/body_contact"] == 0
     assert m["traversability"] < 0.1 and m["falls_per_env_minute"] == 0
     assert m["torque_sq"] > 0 and m["env_steps"] == 16 * 100
