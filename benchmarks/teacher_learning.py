@@ -8,7 +8,7 @@ seed with the plain-PPO anchor measured on this machine (DESIGN.md: 0.69 / 0.47 
 against its limit.
 
     python benchmarks/teacher_learning.py benchmarks/results/teacher_default/seed0 \\
-        benchmarks/results/teacher_default/seed1
+        benchmarks/results/teacher_default/seed1 benchmarks/results/teacher_default/floor_seed1
 """
 
 from __future__ import annotations
@@ -41,19 +41,20 @@ def main() -> None:
     p.add_argument("runs", nargs="+", type=Path)
     args = p.parse_args()
     constraints = None
-    out, fig_rows = [], []
+    out = []
     fig, axes = subplots(1, 2, figsize=(11, 4))
     for run in args.runs:
         rows, cfg, final = load(run)
-        seed = cfg["config"]["seed"]
+        seed, name = cfg["config"]["seed"], run.name
         constraints = constraints or envs.paper_constraints(
             cfg["config"]["robot"], **cfg["config"]["limits"]
         )
         evals = [(r["wall_s"] / 60, r) for r in rows if "eval/tracking_error" in r]
         last = rows[-1]
         evals.append((last["wall_s"] / 60, {f"eval/{k}": v for k, v in final.items()}))
-        for minutes, r in evals:
-            entry = {"seed": seed, "wall_min": minutes, "tracking_error": r["eval/tracking_error"]}
+        for i, (minutes, r) in enumerate(evals):
+            entry = {"run": name, "seed": seed, "eval": "final" if i == len(evals) - 1 else "periodic",
+                     "wall_min": minutes, "tracking_error": r["eval/tracking_error"]}  # fmt: skip
             for c in constraints:
                 entry[c.name] = r.get(f"eval/cost/{c.name}")
             entry["symmetry"] = r.get("eval/cost/symmetry")
@@ -61,11 +62,10 @@ def main() -> None:
                 entry[c.name] is not None and entry[c.name] <= c.limit for c in constraints
             ) and (entry["symmetry"] is None or entry["symmetry"] <= 0.1)
             out.append(entry)
-        fig_rows.append((seed, evals, last))
         axes[0].plot([m for m, _ in evals], [r["eval/tracking_error"] for _, r in evals], "o-",
-                     label=f"IPO-TRPO seed {seed} ({last['env_steps'] / last['wall_s']:.0f} steps/s)")  # fmt: skip
+                     label=f"{name} (seed {seed}, {last['env_steps'] / last['wall_s']:.0f} steps/s)")  # fmt: skip
         axes[1].plot([m for m, _ in evals], [r.get("eval/cost/gait_pattern") for _, r in evals], "o-",
-                     label=f"gait, seed {seed}")  # fmt: skip
+                     label=f"gait, {name}")  # fmt: skip
     axes[0].plot(*zip(*ANCHOR), "s--", color="grey", label="plain PPO anchor (no constraints)")
     axes[0].axhline(GOAL, color="g", ls=":", label="goal 0.20")
     axes[0].axhline(0.74, color="k", ls=":", lw=0.8, label="standing still")
@@ -82,9 +82,9 @@ def main() -> None:
         a.legend(fontsize=7)
     save_plot(fig, "teacher_learning")
     write_csv(out, "teacher_learning")
-    finals = list({e["seed"]: e for e in out}.values())  # each seed's last row: its final eval
+    finals = [e for e in out if e["eval"] == "final"]
     notes = "\n".join(
-        f"- seed {e['seed']}: final tracking error {e['tracking_error']:.3f} at {e['wall_min']:.1f} min "
+        f"- {e['run']} (seed {e['seed']}): final tracking error {e['tracking_error']:.3f} at {e['wall_min']:.1f} min "
         f"(goal ≤ {GOAL}: {'✓' if e['tracking_error'] <= GOAL else '✗'}), gait {e['gait_pattern']:.3f} "
         f"(≤ 0.25 {'✓' if e['gait_pattern'] <= 0.25 else '✗'}), all constraints satisfied: "
         f"{'✓' if e['all_satisfied'] else '✗'}"

@@ -32,8 +32,9 @@ class LocomotionConfig:
     sim_dt: float = 0.005
     """Physics time step (s)."""
     decimation: int = 4
-    """Physics steps per policy step: 0.005 s × 4 = 50 Hz (see README: 50 Hz learned faster
-    per wall-clock second here than the paper's 100 Hz)."""
+    """Physics steps per policy step: 0.005 s × 4 = 50 Hz. The paper's 100 Hz (2) was no faster
+    per wall-clock minute here and simulates 0.64× the robot time per second
+    (benchmarks/results/policy_rate/README.md)."""
     action_scale: float = 0.4
     """σ_a in q_des = q_nominal + σ_a·a (rad)."""
     action_clip: float = 10.0

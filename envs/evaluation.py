@@ -35,7 +35,11 @@ from envs.constraints import paper_constraints, paper_cost_transform
 from envs.locomotion import LeggedLocomotion
 from envs.measures import command_progress
 
-__all__ = ["evaluate_policy", "traversability", "summarize_rollout"]
+__all__ = ["evaluate_policy", "traversability", "summarize_rollout", "command_response"]
+
+#: One command at a time: forward, backward, lateral, yaw (vx, vy, ωz).
+PROBE_COMMANDS = ((1.0, 0.0, 0.0), (0.5, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.5, 0.0),
+                  (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))  # fmt: skip
 
 
 def traversability(command: torch.Tensor, lin_vel: torch.Tensor, min_speed: float = 0.1):
@@ -127,3 +131,38 @@ def evaluate_policy(
     out["instabilities"] = float(base.instability_count)
     env.close()
     return out
+
+
+def command_response(
+    policy,
+    config: LocomotionConfig,
+    commands=PROBE_COMMANDS,
+    *,
+    num_envs: int = 4,
+    seconds: float = 3.0,
+    settle_s: float = 1.0,
+    seed: int = 0,
+) -> list[dict[str, float]]:
+    """Velocity the policy reaches for fixed commands: which command components it follows.
+
+    Each command (vx, vy, ωz) is held for ``seconds`` (no resampling) in ``num_envs`` envs; the
+    row gives the body-frame ``v_x``, ``v_y``, ``ω_z`` averaged over the envs and the steps after
+    ``settle_s``, from the env's own signals.
+    """
+    rows = []
+    for vx, vy, wz in commands:
+        cfg = replace(config, num_envs=num_envs, seed=seed, command_vx=(vx, vx),
+                      command_vy=(vy, vy), command_wz=(wz, wz),
+                      command_resample_s=2 * seconds)  # fmt: skip
+        env = LeggedLocomotion(cfg)
+        steps = max(2, int(round(seconds / cfg.policy_dt)))
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            ro = env.rollout(steps, policy, break_when_any_done=False)
+        sig = ro["next", "signals"][:, int(settle_s / cfg.policy_dt) :]
+        v = torch.cat([sig["base_lin_vel"][..., :2], sig["base_ang_vel"][..., 2:]], -1)
+        got = v.reshape(-1, 3).mean(0).tolist()
+        cmd = sig["command"].reshape(-1, 3).mean(0).tolist()
+        rows.append({"cmd_vx": cmd[0], "cmd_vy": cmd[1], "cmd_wz": cmd[2],
+                     "v_x": got[0], "v_y": got[1], "w_z": got[2]})  # fmt: skip
+        env.close()
+    return rows

@@ -2,6 +2,7 @@
 
     python recipes/evaluate.py RUN_DIR                     # 64 envs × 10 s, the paper's metric
     python recipes/evaluate.py RUN_DIR --num-envs 128 --seconds 20 --seed 3 --no-video
+    python recipes/evaluate.py RUN_DIR --command-response  # + the velocity reached per command
 
 Reads ``RUN_DIR/config.json`` (a teacher run of ``ipo_teacher.py`` or a student run of
 ``student.py``) and ``RUN_DIR/checkpoints/latest.pt``; writes ``RUN_DIR/evaluation/`` with
@@ -24,7 +25,7 @@ from student import StudentConfig, _RecurrentPolicy, load_teacher, make_student 
 from torchrl.envs import InitTracker  # noqa: E402
 
 import envs  # noqa: E402
-from envs.evaluation import evaluate_policy  # noqa: E402
+from envs.evaluation import command_response, evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
 from torchrl_cmdp.runs import MetricsLog, RunFolder  # noqa: E402
@@ -62,6 +63,12 @@ def main(argv: list[str] | None = None) -> Path:
         "--seed", type=int, default=None, help="evaluation seed (default: the run's seed + 1000)"
     )
     p.add_argument("--no-video", action="store_true", help="skip the video")
+    p.add_argument(
+        "--command-response",
+        action="store_true",
+        help="also hold single commands (forward, backward, lateral, yaw) and write the velocity "
+        "reached to evaluation/command_response.md (teacher runs)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     kind, tcfg, actor, rcfg = load_run(args.run_dir)
@@ -94,6 +101,16 @@ def main(argv: list[str] | None = None) -> Path:
                           MetricsLog(args.run_dir / "metrics.csv", torchrl_loggers=False),
                           actor=video_actor, env_config=base_cfg, title=f"{kind.capitalize()} evaluation",
                           symmetry_limit=0.1 if symmetry is not None else None)  # fmt: skip
+    if args.command_response and kind == "teacher":
+        rows = command_response(actor, base_cfg, seed=seed)
+        table = ["| command (vx, vy, ωz) | reached (v_x, v_y, ω_z) |", "|---|---|"] + [
+            f"| ({r['cmd_vx']:g}, {r['cmd_vy']:g}, {r['cmd_wz']:g}) | "
+            f"({r['v_x']:.2f}, {r['v_y']:.2f}, {r['w_z']:.2f}) |"
+            for r in rows
+        ]
+        head = "Each command held 3 s in 4 envs (deterministic); mean of the last 2 s.\n\n"
+        (out.path / "command_response.md").write_text(head + "\n".join(table) + "\n")
+        print("\n".join(table))
     print(f"{kind} {args.run_dir}: tracking error {result['tracking_error']:.4f}; report {report}")
     return report
 

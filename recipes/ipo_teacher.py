@@ -72,8 +72,8 @@ class TeacherConfig:
     """Env-step budget; 0 = no limit. With both set, the first reached ends training. A
     step budget makes a run reproducible to the bit (a time budget depends on the machine)."""
     decimation: int = 4
-    """Physics steps (5 ms) per policy step: 4 = 50 Hz, 2 = the paper's 100 Hz (README: policy
-    rate)."""
+    """Physics steps (5 ms) per policy step: 4 = 50 Hz, 2 = the paper's 100 Hz (no faster here:
+    benchmarks/results/policy_rate/README.md)."""
     num_envs: int = 512
     """Parallel simulations."""
     steps_per_iteration: int = 24
@@ -167,6 +167,10 @@ class TeacherConfig:
     own the cores then; measured here the update takes 1.2 s on 2 threads vs 2.2 s on 1)."""
     symmetry_samples: int = 2048
     """States per batch on which the symmetry cost is estimated (all: 0)."""
+    init_from: str = ""
+    """A run folder whose checkpoint initialises the actor and both critics (fine-tuning: other
+    terrain, limits or rewards); the optimiser, thresholds and env start fresh. Empty: from
+    scratch."""
     output_dir: str = "runs"
     """Parent folder of the run folder."""
     run_name: str = ""
@@ -346,6 +350,20 @@ def main(argv: list[str] | None = None) -> Path:
     frames = cfg.num_envs * cfg.steps_per_iteration
     metrics = MetricsLog(run.path / "metrics.csv")
     it, steps, elapsed = 0, 0, 0.0
+    if cfg.init_from and not resume:
+        ck = load_checkpoint(
+            Path(cfg.init_from) / "checkpoints" / "latest.pt", required=["actor", "value"]
+        )
+        try:
+            actor.load_state_dict(ck["actor"])
+            value.load_state_dict(ck["value"])
+            cost_value.load_state_dict(ck["cost_value"])
+        except RuntimeError as err:  # another robot or other layer sizes
+            raise SystemExit(
+                f"--init-from {cfg.init_from}: its networks do not fit this config "
+                f"(robot, cells, latent): {str(err).splitlines()[0]}"
+            ) from None
+        print(f"initialised from {cfg.init_from} (its iteration {ck.get('iteration')})")
     td = env.reset()
     if cfg.stagger_episodes:  # a resumed run restores these counters below
         core.stagger_episodes()

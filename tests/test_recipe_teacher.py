@@ -119,6 +119,32 @@ def test_corrupt_checkpoint_gives_a_clear_error(reference_run, tmp_path):
     ]
 
 
+def test_init_from_starts_from_the_given_runs_networks(reference_run, tmp_path):
+    import torch
+
+    from torchrl_cmdp.checkpoint import load_checkpoint
+
+    def actor_weights(run):
+        sd = load_checkpoint(run / "checkpoints" / "latest.pt")["actor"]
+        return torch.cat([v.flatten() for k, v in sorted(sd.items()) if v.is_floating_point()])
+
+    common = ["--budget-steps", "1024", "--eval-envs", "2", "--video", "false"]
+    for name, extra in (("tuned", ["--init-from", str(reference_run)]), ("fresh", [])):
+        res = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", name, "--seed", "5",
+                                  *common, *extra), env=_env(), capture_output=True, text=True,
+                             timeout=300)  # fmt: skip
+        assert res.returncode == 0, res.stderr[-2000:]
+    ref = actor_weights(reference_run)
+    # one KL-bounded step away from the reference's weights, vs. a fresh init far from them
+    near = (actor_weights(tmp_path / "tuned") - ref).norm() / ref.norm()
+    far = (actor_weights(tmp_path / "fresh") - ref).norm() / ref.norm()
+    assert near < 0.05 < far, (float(near), float(far))
+    bad = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", "bad", "--robot",
+                              "anymal_c", "--init-from", str(reference_run), *common), env=_env(),
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert bad.returncode != 0 and "do not fit" in bad.stderr and "Traceback" not in bad.stderr
+
+
 def test_student_evaluate_and_export_on_the_smoke_teacher(reference_run, tmp_path):
     recipes = ROOT / "recipes"
     res = subprocess.run([sys.executable, str(recipes / "student.py"), str(reference_run), "--preset", "smoke",
@@ -136,10 +162,12 @@ def test_student_evaluate_and_export_on_the_smoke_teacher(reference_run, tmp_pat
     )  # DAgger schedule ran out
     for run, kind in ((reference_run, "teacher"), (student, "student")):
         res = subprocess.run([sys.executable, str(recipes / "evaluate.py"), str(run), "--num-envs", "4",
-                              "--seconds", "0.5", "--no-video"], env=_env(),
+                              "--seconds", "0.5", "--no-video", "--command-response"], env=_env(),
                              capture_output=True, text=True, timeout=600)  # fmt: skip
         assert res.returncode == 0, res.stderr[-3000:]
         assert json.loads((run / "evaluation" / "eval.json").read_text())["kind"] == kind
+        if kind == "teacher":  # one row per probe command
+            assert (run / "evaluation" / "command_response.md").read_text().count("| (") == 6
         res = subprocess.run([sys.executable, str(recipes / "export.py"), str(run)], env=_env(),
                              capture_output=True, text=True, timeout=600)  # fmt: skip
         assert res.returncode == 0, res.stderr[-3000:]  # export_policy checks both files to 1e-5
