@@ -139,8 +139,8 @@ def test_init_from_starts_from_the_given_runs_networks(reference_run, tmp_path):
     near = (actor_weights(tmp_path / "tuned") - ref).norm() / ref.norm()
     far = (actor_weights(tmp_path / "fresh") - ref).norm() / ref.norm()
     assert near < 0.05 < far, (float(near), float(far))
-    bad = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", "bad", "--robot",
-                              "anymal_c", "--init-from", str(reference_run), *common), env=_env(),
+    bad = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", "bad", "--latent-dim",
+                              "8", "--init-from", str(reference_run), *common), env=_env(),
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert bad.returncode != 0 and "do not fit" in bad.stderr and "Traceback" not in bad.stderr
 
@@ -167,7 +167,8 @@ def test_student_evaluate_and_export_on_the_smoke_teacher(reference_run, tmp_pat
         assert res.returncode == 0, res.stderr[-3000:]
         assert json.loads((run / "evaluation" / "eval.json").read_text())["kind"] == kind
         if kind == "teacher":  # one row per probe command
-            assert (run / "evaluation" / "command_response.md").read_text().count("| (") == 6
+            table = (run / "evaluation" / "command_response.md").read_text().splitlines()
+            assert sum(line.startswith("| (") for line in table) == 6
         res = subprocess.run([sys.executable, str(recipes / "export.py"), str(run)], env=_env(),
                              capture_output=True, text=True, timeout=600)  # fmt: skip
         assert res.returncode == 0, res.stderr[-3000:]  # export_policy checks both files to 1e-5
