@@ -42,6 +42,11 @@ PROBE_COMMANDS = ((1.0, 0.0, 0.0), (0.5, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.5,
                   (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))  # fmt: skip
 
 
+def _tracked_velocity(signals: TensorDictBase) -> torch.Tensor:
+    """``(v_x, v_y, ω_z)`` in the body frame, the components the command asks for."""
+    return torch.cat([signals["base_lin_vel"][..., :2], signals["base_ang_vel"][..., 2:]], -1)
+
+
 def traversability(command: torch.Tensor, lin_vel: torch.Tensor, min_speed: float = 0.1):
     """Progress along the commanded direction relative to the command, in [0, 1] (Lee et al. 2020).
 
@@ -69,8 +74,7 @@ def summarize_rollout(
     }
     # its three parts: which command component the policy does not follow yet
     sig = nxt["signals"]
-    vel = torch.cat([sig["base_lin_vel"][..., :2], sig["base_ang_vel"][..., 2:]], -1)
-    part = ((sig["command"] - vel) ** 2).reshape(-1, 3).mean(0).tolist()
+    part = ((sig["command"] - _tracked_velocity(sig)) ** 2).reshape(-1, 3).mean(0).tolist()
     out.update({f"tracking_error/{k}": v for k, v in zip(("vx", "vy", "wz"), part)})
     cost = nxt["cost"].reshape(-1, len(constraint_names)).mean(0)
     out.update({f"cost/{n}": float(c) for n, c in zip(constraint_names, cost.tolist())})
@@ -159,8 +163,7 @@ def command_response(
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             ro = env.rollout(steps, policy, break_when_any_done=False)
         sig = ro["next", "signals"][:, int(settle_s / cfg.policy_dt) :]
-        v = torch.cat([sig["base_lin_vel"][..., :2], sig["base_ang_vel"][..., 2:]], -1)
-        got = v.reshape(-1, 3).mean(0).tolist()
+        got = _tracked_velocity(sig).reshape(-1, 3).mean(0).tolist()
         cmd = sig["command"].reshape(-1, 3).mean(0).tolist()
         rows.append({"cmd_vx": cmd[0], "cmd_vy": cmd[1], "cmd_wz": cmd[2],
                      "v_x": got[0], "v_y": got[1], "w_z": got[2]})  # fmt: skip

@@ -117,7 +117,8 @@ class TeacherConfig:
     min_std: float = 0.1
     """Floor of the action std. Without it the std fell to 0.05 within 20 min and, the TRPO step
     being KL-bounded (mean step ∝ σ√δ), the mean's steps shrank with it; at 0.1 the stochastic
-    policy still met every limit in the 0.3-std runs (orthogonal velocity 0.29 < 0.35)."""
+    policy still meets every limit in training (floor_seed1: orthogonal velocity 0.31–0.33 <
+    0.35)."""
     actor_cells: tuple[int, ...] = (256, 128, 64)
     """Hidden layers of the actor MLP."""
     critic_cells: tuple[int, ...] = (256, 128, 64)
