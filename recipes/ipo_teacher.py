@@ -351,28 +351,16 @@ def main(argv: list[str] | None = None) -> Path:
     frames = cfg.num_envs * cfg.steps_per_iteration
     metrics = MetricsLog(run.path / "metrics.csv")
     it, steps, elapsed = 0, 0, 0.0
-    if cfg.init_from and not resume:
-        ck = load_checkpoint(
-            Path(cfg.init_from) / "checkpoints" / "latest.pt", required=["actor", "value"]
-        )
-        try:
-            actor.load_state_dict(ck["actor"])
-            value.load_state_dict(ck["value"])
-            cost_value.load_state_dict(ck["cost_value"])
-        except RuntimeError as err:  # another robot or other layer sizes
-            raise SystemExit(
-                f"--init-from {cfg.init_from}: its networks do not fit this config "
-                f"(robot, cells, latent): {str(err).splitlines()[0]}"
-            ) from None
-        print(f"initialised from {cfg.init_from} (its iteration {ck.get('iteration')})")
-    td = env.reset()
-    if cfg.stagger_episodes:  # a resumed run restores these counters below
-        core.stagger_episodes()
-    if resume:
-        ck = load_checkpoint(run.checkpoint, required=["iteration", "actor", "env", "carrier"])
+
+    def load_networks(ck: dict) -> None:
         actor.load_state_dict(ck["actor"])
         value.load_state_dict(ck["value"])
         cost_value.load_state_dict(ck["cost_value"])
+
+    td = env.reset()
+    if resume:
+        ck = load_checkpoint(run.checkpoint, required=["iteration", "actor", "env", "carrier"])
+        load_networks(ck)
         loss.load_state_dict(ck["loss"])
         critic_opt.load_state_dict(ck["critic_opt"])
         if policy_opt is not None:
@@ -383,6 +371,20 @@ def main(argv: list[str] | None = None) -> Path:
         it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]
         metrics.truncate(it)
         print(f"resumed {run.path} at iteration {it} ({steps} env steps, {elapsed / 60:.1f} min)")
+    else:
+        if cfg.init_from:
+            path = Path(cfg.init_from) / "checkpoints" / "latest.pt"
+            ck = load_checkpoint(path, required=["actor", "value", "cost_value"])
+            try:
+                load_networks(ck)
+            except RuntimeError as err:  # other layer sizes
+                raise SystemExit(
+                    f"--init-from {cfg.init_from}: its networks do not fit this config "
+                    f"(robot, cells, latent): {str(err).splitlines()[0]}"
+                ) from None
+            print(f"initialised from {cfg.init_from} (its iteration {ck.get('iteration')})")
+        if cfg.stagger_episodes:
+            core.stagger_episodes()
 
     def checkpoint() -> None:
         save_checkpoint(
