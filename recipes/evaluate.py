@@ -28,15 +28,14 @@ import envs  # noqa: E402
 from envs.evaluation import command_response, evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
-from torchrl_cmdp.runs import MetricsLog, RunFolder  # noqa: E402
+from torchrl_cmdp.runs import MetricsLog, RunFolder, load_config  # noqa: E402
 
 
 def load_run(run_dir: Path):
     """``(kind, teacher_config, actor, run_config)`` of a run folder (kind: teacher | student)."""
     saved = json.loads((run_dir / "config.json").read_text())["config"]
-    fix = lambda d: {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}  # noqa: E731
     if "teacher_run" in saved:
-        scfg = StudentConfig(**fix(saved))
+        scfg = load_config(StudentConfig, run_dir)
         tcfg, _ = load_teacher(Path(scfg.teacher_run))
         core = make_env(tcfg, 1, 0).base_env.core
         actor = make_student(tcfg, core, scfg)
@@ -44,7 +43,7 @@ def load_run(run_dir: Path):
             load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["student"])["student"]
         )
         return "student", tcfg, actor.eval(), scfg
-    tcfg = TeacherConfig(**fix(saved))
+    tcfg = load_config(TeacherConfig, run_dir)
     actor, _, _ = make_agent(tcfg, make_env(tcfg, 1, 0).base_env.core)
     actor.load_state_dict(
         load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])["actor"]

@@ -24,6 +24,7 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, ClassVar
 
 from torchrl_cmdp.headless import choose_mujoco_gl
 
@@ -42,7 +43,12 @@ from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import constraint_line, write_report  # noqa: E402
 from torchrl_cmdp import ConstraintSet  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
-from torchrl_cmdp.modules import MultiHeadCostValue, TeacherActor  # noqa: E402
+from torchrl_cmdp.modules import (  # noqa: E402
+    MultiHeadCostValue,
+    NormalizedInputs,
+    TeacherActor,
+    update_running_normalizers,
+)
 from torchrl_cmdp.objectives import (  # noqa: E402
     CPOLoss,
     IPOLoss,
@@ -59,6 +65,9 @@ ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
 @dataclass
 class TeacherConfig:
     """Everything a run depends on (saved to ``config.json``; each field is a CLI flag)."""
+
+    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"normalize_inputs": False}
+    """Values for fields that older runs' config.json lack (``load_config``), as those runs ran."""
 
     robot: str = "go1"
     """Built-in robot (``envs.ROBOTS``)."""
@@ -119,6 +128,11 @@ class TeacherConfig:
     being KL-bounded (mean step ∝ σ√δ), the mean's steps shrank with it; at 0.1 the stochastic
     policy still meets every limit in training (floor_seed1: orthogonal velocity 0.31–0.33 <
     0.35)."""
+    normalize_inputs: bool = True
+    """Running mean/std normalisation of ``[observation, privileged]`` inside the actor and both
+    critics (``RunningNormalizer``, updated after each policy update). Raw, the base velocity the
+    tracking reward is about spans ~0.05 while joint velocities span ~2 (measured on a
+    floor_seed1 rollout); runs made before this field existed had none."""
     actor_cells: tuple[int, ...] = (256, 128, 64)
     """Hidden layers of the actor MLP."""
     critic_cells: tuple[int, ...] = (256, 128, 64)
@@ -230,15 +244,14 @@ def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, M
         actor_cells=cfg.actor_cells,
         init_std=cfg.init_std,
         min_std=cfg.min_std,
+        normalize_inputs=cfg.normalize_inputs,
     )
     width = core.obs_dim + core.priv_dim
+    value_net = MLP(
+        in_features=width, out_features=1, num_cells=list(cfg.critic_cells), activation_class=nn.ELU
+    )
     value = ValueOperator(
-        MLP(
-            in_features=width,
-            out_features=1,
-            num_cells=list(cfg.critic_cells),
-            activation_class=nn.ELU,
-        ),
+        NormalizedInputs(value_net, width) if cfg.normalize_inputs else value_net,
         in_keys=["observation", "privileged"],
     )
     cost_value = MultiHeadCostValue(
@@ -246,6 +259,7 @@ def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, M
         len(envs.ENV_CONSTRAINTS),
         in_features=width,
         num_cells=list(cfg.critic_cells),
+        normalize_inputs=cfg.normalize_inputs,
     )
     return actor, value, cost_value
 
@@ -429,6 +443,10 @@ def main(argv: list[str] | None = None) -> Path:
         if isinstance(loss, PPOLagLoss):
             loss.update_multipliers(batch)
         critic_total = fit_critics(critic_loss, critic_opt, batch, cfg)
+        if cfg.normalize_inputs:  # after the update, so each batch is judged by its own policy
+            x = torch.cat([batch["observation"], batch["privileged"]], dim=-1)
+            for net in (actor, value, cost_value):
+                update_running_normalizers(net, x)
         t2 = time.perf_counter()
         it += 1
         steps += frames

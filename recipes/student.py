@@ -39,7 +39,7 @@ from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.modules import StudentActor  # noqa: E402
-from torchrl_cmdp.runs import Budget, MetricsLog, RunFolder, parse_config  # noqa: E402
+from torchrl_cmdp.runs import Budget, MetricsLog, RunFolder, load_config, parse_config  # noqa: E402
 
 
 @dataclass
@@ -107,8 +107,7 @@ PRESETS: dict[str, dict] = {
 
 def load_teacher(run_dir: Path):
     """The teacher's config and actor from its run folder."""
-    saved = json.loads((run_dir / "config.json").read_text())["config"]
-    tcfg = TeacherConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+    tcfg = load_config(TeacherConfig, run_dir)
     ck = load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])
     env = make_env(tcfg, 1, 0)
     actor, _, _ = make_agent(tcfg, env.base_env.core)

@@ -42,7 +42,7 @@ from typing import Any
 
 from torchrl_cmdp.checkpoint import run_metadata
 
-__all__ = ["Budget", "MetricsLog", "RunFolder", "field_docs", "parse_config"]
+__all__ = ["Budget", "MetricsLog", "RunFolder", "field_docs", "load_config", "parse_config"]
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -132,8 +132,7 @@ def parse_config(
             parser.error(
                 f"--resume takes no other flags (got {sorted(ns)}); the run keeps its config."
             )
-        saved = json.loads((Path(resume) / "config.json").read_text())["config"]
-        return _from_dict(cls, saved, hints), Path(resume)
+        return load_config(cls, resume), Path(resume)
     preset = ns.get("preset", defaults.preset if hasattr(defaults, "preset") else "default")
     if preset not in presets:
         parser.error(f"--preset must be one of {sorted(presets)}, got {preset!r}")
@@ -146,13 +145,20 @@ def parse_config(
     return dataclasses.replace(defaults, **values), None
 
 
-def _from_dict(cls, saved: Mapping[str, Any], hints) -> Any:
+def load_config(cls, run_dir: str | Path) -> Any:
+    """The ``cls`` config saved in ``run_dir/config.json`` (JSON lists back to tuples).
+
+    A field the run's config lacks (added after the run was made) takes the value in
+    ``cls.LEGACY_DEFAULTS`` when the class names one — the value that reproduces how older runs
+    behaved — else the current default; keys the class no longer has are ignored.
+    """
+    hints = typing.get_type_hints(cls)
+    saved = json.loads((Path(run_dir) / "config.json").read_text())["config"]
     known = {f.name for f in dataclasses.fields(cls)}
-    values = {}
+    values = {k: v for k, v in getattr(cls, "LEGACY_DEFAULTS", {}).items() if k not in saved}
     for k, v in saved.items():
-        if k not in known:
-            continue
-        values[k] = tuple(v) if typing.get_origin(hints[k]) is tuple else v
+        if k in known:
+            values[k] = tuple(v) if typing.get_origin(hints[k]) is tuple else v
     return cls(**values)
 
 

@@ -16,12 +16,19 @@ from torchrl_cmdp.modules.critics import (
     count_parameters,
     matched_separate_width,
 )
+from torchrl_cmdp.modules.normalization import (
+    NormalizedInputs,
+    RunningNormalizer,
+    update_running_normalizers,
+)
 
 __all__ = [
     "ConcatInputs",
     "GaussianHead",
     "MultiHeadCostNet",
     "MultiHeadCostValue",
+    "NormalizedInputs",
+    "RunningNormalizer",
     "SeparateCostNets",
     "SeparateCostValues",
     "StudentActor",
@@ -30,4 +37,5 @@ __all__ = [
     "count_parameters",
     "make_gaussian_actor",
     "matched_separate_width",
+    "update_running_normalizers",
 ]

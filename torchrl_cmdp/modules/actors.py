@@ -10,6 +10,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP, GRUModule, IndependentNormal, ProbabilisticActor
 
+from torchrl_cmdp.modules.normalization import RunningNormalizer
+
 __all__ = [
     "ConcatInputs",
     "GaussianHead",
@@ -72,7 +74,10 @@ class GaussianHead(nn.Module):
 
 class TeacherActorNet(nn.Module):
     """``(o, p) ↦ (loc, scale, l)``: MLP encoder of the privileged state ``p`` into a latent ``l``,
-    then a Gaussian head on ``[o, l]``."""
+    then a Gaussian head on ``[o, l]``.
+
+    With ``normalize_inputs`` the raw ``[o, p]`` first pass through a :class:`RunningNormalizer`
+    (update it with ``update_running_normalizers(net, torch.cat([o, p], -1))``)."""
 
     def __init__(
         self,
@@ -86,8 +91,13 @@ class TeacherActorNet(nn.Module):
         activation_class: type[nn.Module] = nn.ELU,
         init_std: float = 0.3,
         min_std: float = 1e-4,
+        normalize_inputs: bool = False,
     ) -> None:
         super().__init__()
+        self.obs_dim = obs_dim
+        self.normalizer = (
+            RunningNormalizer(obs_dim + privileged_dim) if normalize_inputs else nn.Identity()
+        )
         self.encoder = MLP(
             in_features=privileged_dim,
             out_features=latent_dim,
@@ -99,6 +109,8 @@ class TeacherActorNet(nn.Module):
         )
 
     def forward(self, obs: torch.Tensor, privileged: torch.Tensor):
+        x = self.normalizer(torch.cat([obs, privileged], dim=-1))
+        obs, privileged = x[..., : self.obs_dim], x[..., self.obs_dim :]
         latent = self.encoder(privileged)
         loc, scale = self.head(torch.cat([obs, latent], dim=-1))
         return loc, scale, latent
@@ -177,6 +189,7 @@ class TeacherActor(ProbabilisticActor):
         activation_class: type[nn.Module] = nn.ELU,
         init_std: float = 0.3,
         min_std: float = 1e-4,
+        normalize_inputs: bool = False,
         observation_key: NestedKey = "observation",
         privileged_key: NestedKey = "privileged",
         latent_key: NestedKey = "latent",
@@ -192,6 +205,7 @@ class TeacherActor(ProbabilisticActor):
             activation_class=activation_class,
             init_std=init_std,
             min_std=min_std,
+            normalize_inputs=normalize_inputs,
         )
         module = TensorDictModule(
             net, in_keys=[observation_key, privileged_key], out_keys=["loc", "scale", latent_key]

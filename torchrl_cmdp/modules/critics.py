@@ -11,6 +11,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP
 
+from torchrl_cmdp.modules.normalization import NormalizedInputs
+
 __all__ = [
     "MultiHeadCostNet",
     "SeparateCostNets",
@@ -113,6 +115,8 @@ class MultiHeadCostValue(TensorDictModule):
         num_cells: backbone widths; the heads sit on the last one.
         activation_class: backbone activation.
         out_key: output key (default ``"cost_value"``).
+        normalize_inputs: put a :class:`~torchrl_cmdp.modules.RunningNormalizer` in front
+            (update it with :func:`~torchrl_cmdp.modules.update_running_normalizers`).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -130,11 +134,13 @@ class MultiHeadCostValue(TensorDictModule):
         num_cells: Sequence[int] = (256, 256),
         activation_class: type[nn.Module] = nn.ELU,
         out_key: NestedKey = "cost_value",
+        normalize_inputs: bool = False,
     ) -> None:
         in_keys = [in_keys] if isinstance(in_keys, str) else list(in_keys)
-        net = MultiHeadCostNet(
-            _in_features(in_features, in_keys), num_costs, num_cells, activation_class
-        )
+        width = _in_features(in_features, in_keys)
+        net = MultiHeadCostNet(width, num_costs, num_cells, activation_class)
+        if normalize_inputs:
+            net = NormalizedInputs(net, width)
         super().__init__(net, in_keys=in_keys, out_keys=[out_key])
         self.num_costs = num_costs
 
@@ -155,11 +161,13 @@ class SeparateCostValues(TensorDictModule):
         num_cells: Sequence[int] = (256, 256),
         activation_class: type[nn.Module] = nn.ELU,
         out_key: NestedKey = "cost_value",
+        normalize_inputs: bool = False,
     ) -> None:
         in_keys = [in_keys] if isinstance(in_keys, str) else list(in_keys)
-        net = SeparateCostNets(
-            _in_features(in_features, in_keys), num_costs, num_cells, activation_class
-        )
+        width = _in_features(in_features, in_keys)
+        net = SeparateCostNets(width, num_costs, num_cells, activation_class)
+        if normalize_inputs:
+            net = NormalizedInputs(net, width)
         super().__init__(net, in_keys=in_keys, out_keys=[out_key])
         self.num_costs = num_costs
 

@@ -1,0 +1,103 @@
+"""Running input normalisation that travels with the network (export, distillation, symmetry)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["NormalizedInputs", "RunningNormalizer", "update_running_normalizers"]
+
+
+class RunningNormalizer(nn.Module):
+    """``x ↦ clip((x − μ) / (σ + ε), −c, c)`` per feature, with ``μ`` and ``σ²`` the mean and
+    (population) variance of every sample passed to :meth:`update`.
+
+    Locomotion inputs span three orders of magnitude (joint velocities ~2 rad/s, base velocity and
+    height-scan deviations ~0.02–0.05), and an MLP's first layer sees the large ones first; this
+    is rsl_rl's empirical normalisation. It lives inside the network (buffers in its
+    ``state_dict``, so checkpoints, exports and a distilling student see the same mapping) and
+    raw inputs go in, so a mirror map on the raw state stays valid. ``forward`` never changes the
+    statistics: call :meth:`update` between policy updates so that the policy that collected a
+    batch is the one its trust region is measured from.
+
+    Statistics merge batches exactly (Chan et al.'s parallel update), so after updates with
+    ``x_1 … x_n`` they equal the mean/variance of their concatenation.
+
+    Examples:
+        >>> norm = RunningNormalizer(2)
+        >>> norm.update(torch.tensor([[0.0, 10.0], [2.0, 30.0]]))
+        >>> norm.mean, norm.var
+        (tensor([ 1., 20.]), tensor([  1., 100.]))
+    """
+
+    def __init__(self, num_features: int, *, eps: float = 1e-2, clip: float = 10.0) -> None:
+        super().__init__()
+        if num_features < 1:
+            raise ValueError(f"RunningNormalizer: 'num_features' must be >= 1, got {num_features}.")
+        if not eps > 0:
+            raise ValueError(f"RunningNormalizer: 'eps' must be > 0, got {eps}.")
+        if not clip > 0:
+            raise ValueError(f"RunningNormalizer: 'clip' must be > 0, got {clip}.")
+        self.eps, self.clip = float(eps), float(clip)
+        self.register_buffer("mean", torch.zeros(num_features))
+        self.register_buffer("var", torch.ones(num_features))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean) / (self.var.sqrt() + self.eps)).clamp(-self.clip, self.clip)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge the samples ``x`` (``[..., num_features]``) into the statistics."""
+        if x.shape[-1] != self.mean.numel():
+            raise ValueError(
+                f"RunningNormalizer.update: last dim must be {self.mean.numel()}, got {x.shape[-1]}."
+            )
+        x = x.reshape(-1, x.shape[-1]).to(torch.float64)
+        if not torch.isfinite(x).all():
+            raise ValueError("RunningNormalizer.update: inputs contain NaN or inf.")
+        n = x.shape[0]
+        if n == 0:
+            return
+        m = float(self.count)
+        batch_mean, batch_var = x.mean(0), x.var(0, unbiased=False)
+        mean, var = self.mean.to(torch.float64), self.var.to(torch.float64)
+        if m == 0:
+            mean, var = batch_mean, batch_var
+        else:
+            delta = batch_mean - mean
+            total = m + n
+            mean = mean + delta * (n / total)
+            var = (var * m + batch_var * n + delta.square() * (m * n / total)) / total
+        self.mean.copy_(mean)
+        self.var.copy_(var)
+        self.count.fill_(m + n)
+
+
+class NormalizedInputs(nn.Module):
+    """``(x_1, …, x_n) ↦ module(normalizer([x_1, …, x_n]))``: a :class:`RunningNormalizer` in
+    front of a network that reads the concatenation of its inputs (a critic's ``in_keys``).
+
+    Examples:
+        >>> from torchrl.modules import MLP
+        >>> critic = NormalizedInputs(MLP(in_features=5, out_features=1, num_cells=[8]), 5)
+        >>> critic(torch.randn(3, 2), torch.randn(3, 3)).shape
+        torch.Size([3, 1])
+    """
+
+    def __init__(self, module: nn.Module, in_features: int, **normalizer_kwargs) -> None:
+        super().__init__()
+        self.normalizer = RunningNormalizer(in_features, **normalizer_kwargs)
+        self.module = module
+
+    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        return self.module(self.normalizer(xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1)))
+
+
+def update_running_normalizers(module: nn.Module, x: torch.Tensor) -> int:
+    """:meth:`RunningNormalizer.update` with ``x`` on every normaliser inside ``module``
+    (networks whose normaliser reads the same concatenated input); returns how many were updated."""
+    norms = [m for m in module.modules() if isinstance(m, RunningNormalizer)]
+    for norm in norms:
+        norm.update(x)
+    return len(norms)
