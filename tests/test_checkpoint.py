@@ -3,12 +3,13 @@
 import dataclasses
 import json
 import os
+import typing
 
 import pytest
 import torch
 
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, run_metadata, save_checkpoint
-from torchrl_cmdp.runs import MetricsLog, RunFolder, field_docs, parse_config
+from torchrl_cmdp.runs import MetricsLog, RunFolder, field_docs, load_config, parse_config
 
 
 def test_roundtrip_keeps_tensors_and_nested_state(tmp_path):
@@ -119,6 +120,29 @@ def test_resume_reloads_the_saved_config_and_refuses_other_flags(tmp_path):
     assert back == cfg and resume == run.path
     with pytest.raises(SystemExit):
         parse_config(_Cfg, PRESETS, ["--resume", str(run.path), "--lr", "1"])
+
+
+@dataclasses.dataclass
+class _CfgV2(_Cfg):
+    normalize: bool = True
+    """Added after v1 runs were made; they ran without it."""
+    width: int = 7
+    """Added too, no legacy value: old runs get the default."""
+
+    LEGACY_DEFAULTS: typing.ClassVar[dict] = {"normalize": False}
+
+
+def test_load_config_gives_old_runs_the_legacy_value_of_fields_added_later(tmp_path):
+    old = RunFolder.open(_Cfg(lr=0.25, cells=(5,), output_dir=str(tmp_path), run_name="v1"),
+                         None, default_name="x")  # fmt: skip
+    back = load_config(_CfgV2, old.path)
+    assert (back.lr, back.cells, back.normalize, back.width) == (0.25, (5,), False, 7)
+    new = RunFolder.open(_CfgV2(normalize=True, width=3, output_dir=str(tmp_path), run_name="v2"),
+                         None, default_name="x")  # fmt: skip
+    back = load_config(_CfgV2, new.path)
+    assert (back.normalize, back.width, back.cells) == (True, 3, (64, 64))
+    # parse_config's --resume goes through the same path.
+    assert parse_config(_CfgV2, PRESETS, ["--resume", str(old.path)])[0].normalize is False
 
 
 def test_metrics_log_grows_columns_and_truncates_for_resume(tmp_path):
