@@ -95,9 +95,10 @@ class TeacherConfig:
     """IPO's log-barrier t (paper: 100)."""
     alpha: float = 0.02
     """Adaptive-threshold margin α (paper: 0.02)."""
-    max_kl: float = 0.02
-    """Trust region δ (TRPO-based methods). Every step of the 0.01 runs was accepted at its full
-    natural-gradient length, i.e. δ bound the step; the mean's step scales with √δ·σ."""
+    max_kl: float = 0.05
+    """Trust region δ (TRPO-based methods). Every step of the δ = 0.01 and 0.02 runs was accepted
+    at its full natural-gradient length (KL = δ), i.e. δ bound the step; the mean's step scales
+    with √δ·σ."""
     fvp_subsample: float = 0.2
     """Fraction of the batch used for Fisher-vector products (TRPO-based methods)."""
     cg_iters: int = 10
