@@ -24,7 +24,6 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
 
 from torchrl_cmdp.headless import choose_mujoco_gl
 
@@ -66,9 +65,6 @@ ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
 class TeacherConfig:
     """Everything a run depends on (saved to ``config.json``; each field is a CLI flag)."""
 
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"normalize_inputs": False}
-    """Values for fields that older runs' config.json lack (``load_config``), as those runs ran."""
-
     robot: str = "go1"
     """Built-in robot (``envs.ROBOTS``)."""
     algorithm: str = "ipo-trpo"
@@ -95,10 +91,10 @@ class TeacherConfig:
     """IPO's log-barrier t (paper: 100)."""
     alpha: float = 0.02
     """Adaptive-threshold margin α (paper: 0.02)."""
-    max_kl: float = 0.05
-    """Trust region δ (TRPO-based methods). Every step of the δ = 0.01 and 0.02 runs was accepted
-    at its full natural-gradient length (KL = δ), i.e. δ bound the step; the mean's step scales
-    with √δ·σ."""
+    max_kl: float = 0.02
+    """Trust region δ (TRPO-based methods). Every step of the δ = 0.01 runs was accepted at its full
+    natural-gradient length, i.e. δ bound the step; the mean's step scales with √δ·σ. δ = 0.05
+    (seed 1) backtracked to 0.8 of the step and was no better at 15 min (0.494 vs 0.420–0.483)."""
     fvp_subsample: float = 0.2
     """Fraction of the batch used for Fisher-vector products (TRPO-based methods)."""
     cg_iters: int = 10
@@ -194,6 +190,11 @@ class TeacherConfig:
     preset: str = "default"
     """``default`` or ``smoke`` (a ≤ 2 min run that writes every artefact)."""
 
+
+# Values for fields that older runs' config.json lack, as those runs ran (``load_config``). Set
+# after the class: a string-annotated ClassVar is not recognised when the script runs as
+# ``__main__`` under another runner (``python -m cProfile``), and a dict field is refused.
+TeacherConfig.LEGACY_DEFAULTS = {"normalize_inputs": False}
 
 PRESETS: dict[str, dict] = {
     "default": {},
@@ -446,8 +447,7 @@ def main(argv: list[str] | None = None) -> Path:
         critic_total = fit_critics(critic_loss, critic_opt, batch, cfg)
         if cfg.normalize_inputs:  # after the update, so each batch is judged by its own policy
             x = torch.cat([batch["observation"], batch["privileged"]], dim=-1)
-            for net in (actor, value, cost_value):
-                update_running_normalizers(net, x)
+            update_running_normalizers(actor, value, cost_value, x=x)
         t2 = time.perf_counter()
         it += 1
         steps += frames

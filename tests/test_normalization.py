@@ -83,8 +83,7 @@ def test_teacher_and_cost_critic_normalise_the_concatenated_raw_inputs():
     )
     o, p = torch.randn(64, 10) * 3 + 1, torch.randn(64, 6) * 0.05
     x = torch.cat([o, p], -1)
-    assert update_running_normalizers(actor, x) == 1
-    assert update_running_normalizers(critic, x) == 1
+    assert update_running_normalizers(actor, critic, x=x) == 2
     td = TensorDict({"observation": o[:5], "privileged": p[:5]}, [5])
     z = actor.net.normalizer(x[:5])
     torch.testing.assert_close(z, (x[:5] - x.mean(0)) / (x.var(0, unbiased=False).sqrt() + 1e-2))

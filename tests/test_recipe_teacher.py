@@ -124,9 +124,12 @@ def test_init_from_starts_from_the_given_runs_networks(reference_run, tmp_path):
 
     from torchrl_cmdp.checkpoint import load_checkpoint
 
-    def actor_weights(run):
-        sd = load_checkpoint(run / "checkpoints" / "latest.pt")["actor"]
-        return torch.cat([v.flatten() for k, v in sorted(sd.items()) if v.is_floating_point()])
+    def actor_state(run):
+        return load_checkpoint(run / "checkpoints" / "latest.pt")["actor"]
+
+    def actor_weights(run):  # parameters; the input normaliser's statistics are checked below
+        sd = actor_state(run)
+        return torch.cat([v.flatten() for k, v in sorted(sd.items()) if "normalizer" not in k])
 
     common = ["--budget-steps", "1024", "--eval-envs", "2", "--video", "false"]
     for name, extra in (("tuned", ["--init-from", str(reference_run)]), ("fresh", [])):
@@ -139,6 +142,11 @@ def test_init_from_starts_from_the_given_runs_networks(reference_run, tmp_path):
     near = (actor_weights(tmp_path / "tuned") - ref).norm() / ref.norm()
     far = (actor_weights(tmp_path / "fresh") - ref).norm() / ref.norm()
     assert near < 0.05 < far, (float(near), float(far))
+    # The normaliser continues from the reference's statistics: one more 1024-step batch merged.
+    key = "net.normalizer.count"
+    ref_n, tuned_n = (float(actor_state(r)[key]) for r in (reference_run, tmp_path / "tuned"))
+    assert ref_n > 0 and tuned_n == ref_n + 1024
+    assert float(actor_state(tmp_path / "fresh")[key]) == 1024
     bad = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", "bad", "--latent-dim",
                               "8", "--init-from", str(reference_run), *common), env=_env(),
                          capture_output=True, text=True, timeout=300)  # fmt: skip

@@ -77,7 +77,7 @@ class TeacherActorNet(nn.Module):
     then a Gaussian head on ``[o, l]``.
 
     With ``normalize_inputs`` the raw ``[o, p]`` first pass through a :class:`RunningNormalizer`
-    (update it with ``update_running_normalizers(net, torch.cat([o, p], -1))``)."""
+    (update it with ``update_running_normalizers(net, x=torch.cat([o, p], -1))``)."""
 
     def __init__(
         self,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["NormalizedInputs", "RunningNormalizer", "update_running_normalizers"]
+__all__ = ["NormalizedInputs", "RunningNormalizer", "batch_moments", "update_running_normalizers"]
 
 
 class RunningNormalizer(nn.Module):
@@ -49,18 +49,14 @@ class RunningNormalizer(nn.Module):
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
         """Merge the samples ``x`` (``[..., num_features]``) into the statistics."""
-        if x.shape[-1] != self.mean.numel():
-            raise ValueError(
-                f"RunningNormalizer.update: last dim must be {self.mean.numel()}, got {x.shape[-1]}."
-            )
-        x = x.reshape(-1, x.shape[-1]).to(torch.float64)
-        if not torch.isfinite(x).all():
-            raise ValueError("RunningNormalizer.update: inputs contain NaN or inf.")
-        n = x.shape[0]
+        self.merge(*batch_moments(x, self.mean.numel()))
+
+    @torch.no_grad()
+    def merge(self, n: int, batch_mean: torch.Tensor, batch_var: torch.Tensor) -> None:
+        """Merge the moments of ``n`` samples (:func:`batch_moments`) into the statistics."""
         if n == 0:
             return
         m = float(self.count)
-        batch_mean, batch_var = x.mean(0), x.var(0, unbiased=False)
         mean, var = self.mean.to(torch.float64), self.var.to(torch.float64)
         if m == 0:
             mean, var = batch_mean, batch_var
@@ -94,10 +90,27 @@ class NormalizedInputs(nn.Module):
         return self.module(self.normalizer(xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1)))
 
 
-def update_running_normalizers(module: nn.Module, x: torch.Tensor) -> int:
-    """:meth:`RunningNormalizer.update` with ``x`` on every normaliser inside ``module``
-    (networks whose normaliser reads the same concatenated input); returns how many were updated."""
-    norms = [m for m in module.modules() if isinstance(m, RunningNormalizer)]
-    for norm in norms:
-        norm.update(x)
+def batch_moments(x: torch.Tensor, num_features: int) -> tuple[int, torch.Tensor, torch.Tensor]:
+    """``(n, mean, population variance)`` of the rows of ``x`` (``[..., num_features]``), float64."""
+    if x.shape[-1] != num_features:
+        raise ValueError(
+            f"RunningNormalizer.update: last dim must be {num_features}, got {x.shape[-1]}."
+        )
+    x = x.reshape(-1, num_features).to(torch.float64)
+    if not torch.isfinite(x).all():
+        raise ValueError("RunningNormalizer.update: inputs contain NaN or inf.")
+    if x.shape[0] == 0:
+        return 0, x.new_zeros(num_features), x.new_zeros(num_features)
+    return x.shape[0], x.mean(0), x.var(0, unbiased=False)
+
+
+def update_running_normalizers(*modules: nn.Module, x: torch.Tensor) -> int:
+    """:meth:`RunningNormalizer.update` with ``x`` on every normaliser inside ``modules``
+    (networks whose normaliser reads the same concatenated input; the moments of ``x`` are
+    computed once); returns how many were updated."""
+    norms = [m for mod in modules for m in mod.modules() if isinstance(m, RunningNormalizer)]
+    if norms:
+        moments = batch_moments(x, norms[0].mean.numel())
+        for norm in norms:
+            norm.merge(*moments)
     return len(norms)
