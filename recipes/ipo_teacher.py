@@ -56,7 +56,7 @@ from torchrl_cmdp.objectives import (  # noqa: E402
     ValueAndCostCriticLoss,
 )
 from torchrl_cmdp.optim import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater  # noqa: E402
-from torchrl_cmdp.runs import Budget, MetricsLog, RunFolder, parse_config  # noqa: E402
+from torchrl_cmdp.runs import Budget, MetricsLog, RunFolder, load_config, parse_config  # noqa: E402
 
 ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
 
@@ -391,6 +391,12 @@ def main(argv: list[str] | None = None) -> Path:
         if cfg.init_from:
             path = Path(cfg.init_from) / "checkpoints" / "latest.pt"
             ck = load_checkpoint(path, required=["actor", "value", "cost_value"])
+            source = load_config(TeacherConfig, cfg.init_from)
+            if source.normalize_inputs != cfg.normalize_inputs:
+                raise SystemExit(
+                    f"--init-from {cfg.init_from}: that run has normalize_inputs="
+                    f"{source.normalize_inputs}; add --normalize-inputs {source.normalize_inputs}."
+                )
             try:
                 load_networks(ck)
             except RuntimeError as err:  # other layer sizes

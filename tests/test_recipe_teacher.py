@@ -151,6 +151,10 @@ def test_init_from_starts_from_the_given_runs_networks(reference_run, tmp_path):
                               "8", "--init-from", str(reference_run), *common), env=_env(),
                          capture_output=True, text=True, timeout=300)  # fmt: skip
     assert bad.returncode != 0 and "do not fit" in bad.stderr and "Traceback" not in bad.stderr
+    raw = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", "raw", "--init-from",
+                              str(reference_run), "--normalize-inputs", "false", *common),
+                         env=_env(), capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert raw.returncode != 0 and "add --normalize-inputs True" in raw.stderr, raw.stderr[-500:]
 
 
 def test_student_evaluate_and_export_on_the_smoke_teacher(reference_run, tmp_path):

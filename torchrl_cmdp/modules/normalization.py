@@ -15,8 +15,11 @@ class RunningNormalizer(nn.Module):
     Locomotion inputs span three orders of magnitude (joint velocities ~2 rad/s, base velocity and
     height-scan deviations ~0.02–0.05), and an MLP's first layer sees the large ones first; this
     is rsl_rl's empirical normalisation. It lives inside the network (buffers in its
-    ``state_dict``, so checkpoints, exports and a distilling student see the same mapping) and
-    raw inputs go in, so a mirror map on the raw state stays valid. ``forward`` never changes the
+    ``state_dict``, so checkpoints, exports and a student distilled from the teacher's labels
+    see the teacher's mapping) and raw inputs go in, so a mirror map on the raw state stays
+    valid. The statistics are not mirror-symmetric, so an update moves a mirror-symmetry cost
+    a little outside any trust region; all samples weigh equally, so after a long run a
+    fine-tune on other inputs moves them slowly. ``forward`` never changes the
     statistics: call :meth:`update` between policy updates so that the policy that collected a
     batch is the one its trust region is measured from.
 
@@ -41,7 +44,8 @@ class RunningNormalizer(nn.Module):
         self.eps, self.clip = float(eps), float(clip)
         self.register_buffer("mean", torch.zeros(num_features))
         self.register_buffer("var", torch.ones(num_features))
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        # int64: exact at any count, and untouched by a module-wide ``.to(dtype)``/``.half()``
+        self.register_buffer("count", torch.zeros((), dtype=torch.int64))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return ((x - self.mean) / (self.var.sqrt() + self.eps)).clamp(-self.clip, self.clip)
@@ -56,7 +60,7 @@ class RunningNormalizer(nn.Module):
         """Merge the moments of ``n`` samples (:func:`batch_moments`) into the statistics."""
         if n == 0:
             return
-        m = float(self.count)
+        m = int(self.count)
         mean, var = self.mean.to(torch.float64), self.var.to(torch.float64)
         if m == 0:
             mean, var = batch_mean, batch_var
