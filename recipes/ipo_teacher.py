@@ -160,6 +160,11 @@ class TeacherConfig:
     terrain_curriculum: str = "curriculum"
     """On generated terrain: ``curriculum`` (stage caps rise with traversability), ``uniform`` or
     ``off`` (every tile at stage 0)."""
+    curriculum_threshold: float = 0.8
+    """A terrain type's stage cap rises when the mean traversability of its last
+    ``curriculum_window`` episodes at the cap exceeds this (in [0, 1])."""
+    curriculum_window: int = 20
+    """Episodes at the cap, per terrain type, averaged for a curriculum decision."""
     domain_randomization: bool = False
     """Turn on all six randomisations (``envs.DomainRandomization.paper()``)."""
     eval_envs: int = 64
@@ -230,6 +235,8 @@ def make_env(cfg: TeacherConfig, num_envs: int, seed: int) -> TransformedEnv:
         command_wz=tuple(cfg.command_wz),
         terrain=cfg.terrain,
         terrain_curriculum="off" if cfg.terrain == "flat" else cfg.terrain_curriculum,
+        curriculum_threshold=cfg.curriculum_threshold,
+        curriculum_window=cfg.curriculum_window,
         randomization=envs.DomainRandomization.paper()
         if cfg.domain_randomization
         else envs.DomainRandomization(),
