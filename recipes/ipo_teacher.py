@@ -129,7 +129,9 @@ class TeacherConfig:
     """Running mean/std normalisation of ``[observation, privileged]`` inside the actor and both
     critics (``RunningNormalizer``, updated after each policy update). Raw, the base velocity the
     tracking reward is about spans ~0.05 while joint velocities span ~2 (measured on a
-    floor_seed1 rollout); runs made before this field existed had none."""
+    floor_seed1 rollout). With it seed 1 walked forward within 45 min (0.250 vs 0.404 without;
+    seed 0: 0.169; benchmarks/results/teacher_default/README.md). Runs made before this field
+    existed had none."""
     actor_cells: tuple[int, ...] = (256, 128, 64)
     """Hidden layers of the actor MLP."""
     critic_cells: tuple[int, ...] = (256, 128, 64)
