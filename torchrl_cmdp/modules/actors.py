@@ -10,6 +10,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP, GRUModule, IndependentNormal, ProbabilisticActor
 
+from torchrl_cmdp.modules._inputs import cat_inputs
 from torchrl_cmdp.modules.normalization import RunningNormalizer
 
 __all__ = [
@@ -94,7 +95,7 @@ class TeacherActorNet(nn.Module):
         normalize_inputs: bool = False,
     ) -> None:
         super().__init__()
-        self.obs_dim = obs_dim
+        self.obs_dim, self.normalize_inputs = obs_dim, normalize_inputs
         self.normalizer = (
             RunningNormalizer(obs_dim + privileged_dim) if normalize_inputs else nn.Identity()
         )
@@ -109,8 +110,9 @@ class TeacherActorNet(nn.Module):
         )
 
     def forward(self, obs: torch.Tensor, privileged: torch.Tensor):
-        x = self.normalizer(torch.cat([obs, privileged], dim=-1))
-        obs, privileged = x[..., : self.obs_dim], x[..., self.obs_dim :]
+        if self.normalize_inputs:  # one normaliser over [o, p], then split again
+            x = self.normalizer(torch.cat([obs, privileged], dim=-1))
+            obs, privileged = x[..., : self.obs_dim], x[..., self.obs_dim :]
         latent = self.encoder(privileged)
         loc, scale = self.head(torch.cat([obs, latent], dim=-1))
         return loc, scale, latent
@@ -124,7 +126,7 @@ class ConcatInputs(nn.Module):
         self.module = module
 
     def forward(self, *xs: torch.Tensor):
-        return self.module(xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1))
+        return self.module(cat_inputs(*xs))
 
 
 def _probabilistic(module: TensorDictModule | TensorDictSequential, spec=None) -> dict:

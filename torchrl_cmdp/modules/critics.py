@@ -11,6 +11,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP
 
+from torchrl_cmdp.modules._inputs import cat_inputs
 from torchrl_cmdp.modules.normalization import NormalizedInputs
 
 __all__ = [
@@ -26,13 +27,6 @@ __all__ = [
 def count_parameters(module: nn.Module) -> int:
     """Number of trainable scalars of ``module``."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
-
-
-class _Concat(nn.Module):
-    """Concatenates several inputs on the last dim (so several in_keys feed one MLP)."""
-
-    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
-        return xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1)
 
 
 class MultiHeadCostNet(nn.Module):
@@ -64,7 +58,7 @@ class MultiHeadCostNet(nn.Module):
         self.num_costs = num_costs
 
     def forward(self, *xs: torch.Tensor) -> torch.Tensor:
-        return self.heads(self.backbone(_Concat()(*xs)))
+        return self.heads(self.backbone(cat_inputs(*xs)))
 
 
 class SeparateCostNets(nn.Module):
@@ -92,7 +86,7 @@ class SeparateCostNets(nn.Module):
         self.num_costs = num_costs
 
     def forward(self, *xs: torch.Tensor) -> torch.Tensor:
-        x = _Concat()(*xs)
+        x = cat_inputs(*xs)
         return torch.cat([net(x) for net in self.nets], dim=-1)
 
 

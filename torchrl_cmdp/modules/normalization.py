@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from torchrl_cmdp.modules._inputs import cat_inputs
+
 __all__ = ["NormalizedInputs", "RunningNormalizer", "batch_moments", "update_running_normalizers"]
 
 
@@ -91,7 +93,7 @@ class NormalizedInputs(nn.Module):
         self.module = module
 
     def forward(self, *xs: torch.Tensor) -> torch.Tensor:
-        return self.module(self.normalizer(xs[0] if len(xs) == 1 else torch.cat(xs, dim=-1)))
+        return self.module(self.normalizer(cat_inputs(*xs)))
 
 
 def batch_moments(x: torch.Tensor, num_features: int) -> tuple[int, torch.Tensor, torch.Tensor]:
