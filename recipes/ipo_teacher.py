@@ -109,8 +109,10 @@ class TeacherConfig:
     """PPO clip range (first-order methods)."""
     critic_lr: float = 1e-3
     """Adam learning rate of the value and cost critics."""
-    critic_epochs: int = 5
-    """Critic regression passes per iteration."""
+    critic_epochs: int = 2
+    """Critic regression passes per iteration. Fitting both critics was the largest part of the
+    update (5 passes: 0.57–0.67 s of a 2.4 s iteration, profiled on 512 × 24 steps); 2 passes
+    leave more iterations for the same wall time."""
     critic_minibatch: int = 4096
     """Critic minibatch size."""
     stagger_episodes: bool = True
@@ -210,7 +212,6 @@ PRESETS: dict[str, dict] = {
         budget_steps=64 * 16 * 6,
         num_envs=64,
         steps_per_iteration=16,
-        critic_epochs=2,
         eval_envs=8,
         eval_seconds=1.0,
         eval_every_minutes=0.0,
@@ -329,7 +330,7 @@ def collect(env, actor, td, steps: int):
 
 
 def fit_critics(critic_loss, critic_opt, batch, cfg: TeacherConfig) -> float:
-    flat = batch.reshape(-1)
+    flat = batch.reshape(-1).select(*critic_loss.in_keys)  # 4 of the batch's 45 entries
     last = 0.0
     for _ in range(cfg.critic_epochs):
         for idx in torch.randperm(flat.numel()).split(cfg.critic_minibatch):

@@ -223,6 +223,10 @@ def test_critic_loss_one_step_reduces_both_and_checks_k():
         [128],
     )
     loss = ValueAndCostCriticLoss(value, cost_value)
+    assert loss.in_keys == ["observation", "value_target", "cost_value_target"]
+    # what it reads is all it needs: the loss on the selected entries is the loss on all
+    noisy = td.update({"unused": torch.randn(128, 5)})
+    torch.testing.assert_close(loss(noisy.select(*loss.in_keys)), loss(noisy))
     opt = torch.optim.Adam(list(value.parameters()) + list(cost_value.parameters()), lr=1e-2)
     first = loss(td)
     for _ in range(50):

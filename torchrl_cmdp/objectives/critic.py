@@ -47,6 +47,19 @@ class ValueAndCostCriticLoss(LossModule):
         self.cost_value_network = cost_value_network
         self.normalize_cost_heads = normalize_cost_heads
 
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """Every key :meth:`forward` reads: select these before minibatching a rollout (the
+        other entries of a collected batch would be gathered for nothing)."""
+        keys: list[NestedKey] = []
+        for net, target in (
+            (self.value_network, self.tensor_keys.value_target),
+            (self.cost_value_network, self.tensor_keys.cost_value_target),
+        ):
+            if net is not None:
+                keys += [k for k in (*net.in_keys, target) if k not in keys]
+        return keys
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         out = {}
         if self.value_network is not None:
