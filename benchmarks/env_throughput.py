@@ -37,7 +37,7 @@ import torch
 from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import save_plot, subplots, write_csv, write_markdown  # noqa: E402
+from _common import markdown_table, save_plot, subplots, write_csv, write_markdown  # noqa: E402
 from torchrl.envs import TransformedEnv  # noqa: E402
 
 from envs import LeggedLocomotion, LocomotionConfig, paper_cost_transform  # noqa: E402
@@ -104,6 +104,7 @@ def time_env_and_replay(
         env_rates.append(env_rate)
         raw_rates.append(raw_rate)
         ratios.append(env_rate / raw_rate)
+    breakdown = _step_breakdown(env, steps, td, action_std)
     floor_rate = _torchrl_floor(env, steps, td)
     data = mujoco.MjData(m)
     sub = recorded[: max(2, steps // 6)]
@@ -124,10 +125,100 @@ def time_env_and_replay(
         "env_over_raw": med(ratios),
         "ratio_min": min(ratios),
         "ratio_max": max(ratios),
+        **breakdown,
         "torchrl_floor_ms_per_step": 1e3 * cfg.num_envs / floor_rate,
         # the best env / raw any env behind EnvBase + CostTransform could reach here
         "max_ratio_given_floor": (1 / med(raw_rates)) / (1 / med(raw_rates) + 1 / floor_rate),
     }
+
+
+def _step_breakdown(env, steps: int, td, action_std: float) -> dict[str, float]:
+    """Where one control step's time goes (ms), from timers around the layers of the stack:
+    MuJoCo's rollout, the numpy task (``LocomotionCore.step`` around it), the numpy → TensorDict
+    conversion (``LeggedLocomotion._step`` around that), the cost transform, and the rest
+    (TorchRL's ``step_and_maybe_reset`` machinery, partial resets, the random action)."""
+    base = env.base_env
+    core, cost = base.core, env.transform
+    acc: dict[str, float] = {}
+
+    def timed(obj, name: str, key: str):
+        f = getattr(obj, name)
+
+        def g(*a, **k):
+            t = time.perf_counter()
+            out = f(*a, **k)
+            acc[key] = acc.get(key, 0.0) + time.perf_counter() - t
+            return out
+
+        setattr(obj, name, g)
+        return f
+
+    originals = [
+        (core._rollout, "rollout", timed(core._rollout, "rollout", "physics")),
+        (core, "step", timed(core, "step", "core")),
+        (base, "_step", timed(base, "_step", "base")),
+        (cost, "compute_cost", timed(cost, "compute_cost", "cost")),
+    ]
+    t = time.perf_counter()
+    for _ in range(steps):
+        _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
+    total = time.perf_counter() - t
+    for obj, name, f in originals:
+        setattr(obj, name, f)
+    ms = {k: 1e3 * v / steps for k, v in acc.items()}
+    return {
+        "physics_ms": ms["physics"],
+        "task_numpy_ms": ms["core"] - ms["physics"],
+        "to_tensordict_ms": ms["base"] - ms["core"],
+        "cost_transform_ms": ms["cost"],
+        "torchrl_rest_ms": 1e3 * total / steps - ms["base"] - ms["cost"],
+    }
+
+
+def physics_breakdown(steps: int = 800, num_envs: int = 8) -> list[dict]:
+    """MuJoCo's own timers (µs per ``mj_step``, one thread) and contacts per step, flat vs each
+    terrain type at its last stage: where rough ground's extra physics time goes.
+
+    The robot starts on each env's tile and is held at its nominal pose with N(0, 0.3²) action
+    noise (σ_a = 0.4), as in the throughput rows."""
+    from envs.terrain import TERRAINS
+
+    rows = []
+    for terrain in ("flat", *TERRAINS):
+        kw = {} if terrain == "flat" else {"terrain": terrain, "terrain_stage": 9}
+        cfg = LocomotionConfig(num_envs=num_envs, nthread=1, **kw)
+        env = LeggedLocomotion(cfg)
+        env.reset()
+        core, rng = env.core, np.random.default_rng(0)
+        m, d = core.model, mujoco.MjData(core.model)
+        ncon = []
+        for i in range(num_envs):
+            mujoco.mj_setState(m, d, core.state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+            for k in range(steps):
+                if k % cfg.decimation == 0:  # one action per control step, as the env
+                    a = rng.normal(0.0, 0.3, core.nj)
+                    d.ctrl[core._act_order] = core.q_nominal + cfg.action_scale * a
+                mujoco.mj_step(m, d)
+                ncon.append(d.ncon)
+        T = mujoco.mjtTimer
+
+        def us(timer, d=d) -> float:
+            return 1e6 * d.timer[timer].duration / max(d.timer[timer].number, 1)
+
+        rows.append(
+            {
+                "terrain": "flat" if terrain == "flat" else f"{terrain}, stage 9",
+                "contacts_per_step": float(np.mean(ncon)),
+                "mj_step_us": us(T.mjTIMER_STEP),
+                "collision_us": us(T.mjTIMER_POS_COLLISION),
+                "narrowphase_us": us(T.mjTIMER_COL_NARROW),
+                "constraint_solver_us": us(T.mjTIMER_CONSTRAINT),
+            }
+        )
+        env.close()
+    for r in rows:
+        r["mj_step_vs_flat"] = r["mj_step_us"] / rows[0]["mj_step_us"]
+    return rows
 
 
 def _torchrl_floor(env, steps: int, td) -> float:
@@ -247,6 +338,18 @@ def main() -> None:
         + (" (issue 5's goal for rough + all DR ≥ 0.6×)" if r["terrain"] != "flat" else "")
         for r in rows
         if r["randomization"] != "off"
+    )
+    notes += "\n\nWhere a step's time goes (ms per control step, default solver, flat, no randomisation):\n\n"
+    notes += markdown_table(
+        [r for r in rows if r["solver"] == default and r["randomization"] == "off"],
+        ["N", "torch_threads", "physics_ms", "task_numpy_ms", "to_tensordict_ms",
+         "cost_transform_ms", "torchrl_rest_ms"],
+    )  # fmt: skip
+    phys = physics_breakdown()
+    write_csv(phys, "env_physics_breakdown")
+    notes += (
+        "\n\nMuJoCo's own timers (µs per `mj_step`, one thread, 8 envs × 800 physics steps, nominal pose + "
+        "N(0, 0.3²) actions; `env_physics_breakdown.csv`):\n\n" + markdown_table(phys)
     )
     write_markdown(rows, "env_throughput", "Legged env throughput vs raw MuJoCo", notes)
     print(notes)

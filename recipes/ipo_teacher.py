@@ -109,10 +109,11 @@ class TeacherConfig:
     """PPO clip range (first-order methods)."""
     critic_lr: float = 1e-3
     """Adam learning rate of the value and cost critics."""
-    critic_epochs: int = 2
-    """Critic regression passes per iteration. Fitting both critics was the largest part of the
+    critic_epochs: int = 5
+    """Critic regression passes per iteration. Fitting both critics is the largest part of the
     update (5 passes: 0.57–0.67 s of a 2.4 s iteration, profiled on 512 × 24 steps); 2 passes
-    leave more iterations for the same wall time."""
+    give 17% more steps in 45 min but were not better per seed (seed 1 0.185 vs 0.250, seed 0
+    0.377 vs 0.169: benchmarks/results/teacher_default/README.md)."""
     critic_minibatch: int = 4096
     """Critic minibatch size."""
     stagger_episodes: bool = True
@@ -212,6 +213,7 @@ PRESETS: dict[str, dict] = {
         budget_steps=64 * 16 * 6,
         num_envs=64,
         steps_per_iteration=16,
+        critic_epochs=2,
         eval_envs=8,
         eval_seconds=1.0,
         eval_every_minutes=0.0,
