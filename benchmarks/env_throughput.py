@@ -159,12 +159,14 @@ def _step_breakdown(env, steps: int, td, action_std: float) -> dict[str, float]:
         (base, "_step", timed(base, "_step", "base")),
         (cost, "compute_cost", timed(cost, "compute_cost", "cost")),
     ]
-    t = time.perf_counter()
-    for _ in range(steps):
-        _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
-    total = time.perf_counter() - t
-    for obj, name, f in originals:
-        setattr(obj, name, f)
+    try:
+        t = time.perf_counter()
+        for _ in range(steps):
+            _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
+        total = time.perf_counter() - t
+    finally:  # the floor measurement after this one needs the env unwrapped
+        for obj, name, f in originals:
+            setattr(obj, name, f)
     ms = {k: 1e3 * v / steps for k, v in acc.items()}
     return {
         "physics_ms": ms["physics"],
