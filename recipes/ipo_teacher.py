@@ -135,10 +135,12 @@ class TeacherConfig:
     floor_seed1 rollout). With it seed 1 walked forward within 45 min (0.250 vs 0.404 without;
     seed 0: 0.169; benchmarks/results/teacher_default/README.md). Runs made before this field
     existed had none."""
-    actor_cells: tuple[int, ...] = (256, 128, 64)
-    """Hidden layers of the actor MLP."""
-    critic_cells: tuple[int, ...] = (256, 128, 64)
-    """Hidden layers of the value and cost critics."""
+    actor_cells: tuple[int, ...] = (128, 64, 32)
+    """Hidden layers of the actor MLP. legged_gym's flat-ground size; on this machine the update
+    (critic fitting and the TRPO step) took 1.0–1.2 s per 512 × 24 batch with it against
+    1.75–2.1 s with (256, 128, 64) — 5.0–5.6k instead of 3.5–4.1k steps/s in the same hour."""
+    critic_cells: tuple[int, ...] = (128, 64, 32)
+    """Hidden layers of the value and cost critics (see ``actor_cells``)."""
     latent_dim: int = 16
     """Size of the privileged encoder's latent."""
     symmetry: bool = True
