@@ -104,6 +104,10 @@ class LocomotionConfig:
     """|q̇| above this (rad/s) counts as a simulation blow-up (env reset, ``instability``)."""
     nthread: int = 2
     """Threads of ``mujoco.rollout`` (more cores: raise it; no code change)."""
+    task_kernel: str = "numba"
+    """How the task's per-step arithmetic runs: ``"numba"`` (one compiled loop over envs,
+    ``envs._task_kernel``; needs the numba package) or ``"numpy"`` (the vectorised reference
+    it is tested against)."""
     solver: dict = field(default_factory=dict)
     """Keyword arguments of ``envs.robots.build_mjcf`` for the contact solver; empty: its defaults
     (elliptic cone, impratio 100, 100/50 iterations — no slower here than the pyramidal default
@@ -155,6 +159,8 @@ class LocomotionConfig:
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise bad(name, f"range low > high: ({lo}, {hi})")
+        if self.task_kernel not in ("numba", "numpy"):
+            raise bad("task_kernel", f"must be 'numba' or 'numpy', got {self.task_kernel!r}")
         if self.tracking_kernel not in ("l2", "exp"):
             raise bad("tracking_kernel", f"must be 'l2' or 'exp', got {self.tracking_kernel!r}")
         if self.nthread < 1:

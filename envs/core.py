@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout
 
+from envs import _task_kernel
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
 from envs.measures import command_progress, gravity_in_body
 from envs.randomization import Randomizer, observation_noise_scale
@@ -164,6 +165,37 @@ class LocomotionCore:
         # rollout's output buffers, reused every step (no per-step allocation)
         self._out_state = np.zeros((N, config.decimation, self.nstate))
         self._out_sens = np.zeros((N, config.decimation, m.nsensordata))
+        # the compiled task step (numba) and the static arrays it reads
+        self.use_task_kernel = config.task_kernel == "numba"
+        if self.use_task_kernel and not _task_kernel.HAVE_NUMBA:
+            raise ValueError(
+                "LocomotionConfig.task_kernel: 'numba' needs the numba package "
+                "(pip install numba), or use 'numpy'."
+            )
+        ar = lambda sl: np.arange(sl.start, sl.stop)  # noqa: E731
+        self._kernel_layout = (
+            1 + self._qpos_adr,
+            1 + m.nq + self._qvel_adr,
+            self._ctrl_low,
+            self._ctrl_high,
+        )
+        self._kernel_sensors_and_layout = (
+            self.torque_limits,
+            (
+                ar(self._s_quat), ar(self._s_gyro), ar(self._s_linvel), ar(self._s_pos),
+                self._s_fpos, self._s_fvel, self._s_touch, self._s_contact,
+                self._contact_body_index, self.phase_offsets, self.q_nominal,
+                np.asarray(self._history_steps(), dtype=np.int64),
+                (
+                    config.policy_dt, config.sim_dt, config.gait_frequency, self.foot_radius,
+                    config.k_tracking, float(config.tracking_kernel == "exp"), self.k_torque,
+                    config.k_smoothness, config.fall_height_ratio * self.nominal_height,
+                    config.fall_tilt, self.nominal_height, float(config.max_episode_steps),
+                ),
+            ),
+        )  # fmt: skip
+        P = config.height_scan_points
+        self._flat_ground = (np.zeros((N, self.nl)), np.zeros(N), np.zeros((N, self.nl, P)))
 
     # ------------------------------------------------------------------ checkpointing
     #: Attributes that change while the env runs (everything else is derived from the config).
@@ -410,6 +442,89 @@ class LocomotionCore:
         return out
 
     def _task_step(self, q_des, a, start_state, states, sens, applied=None) -> dict:
+        if self.use_task_kernel:
+            return self._task_step_compiled(q_des, a, start_state, states, sens, applied)
+        return self._task_step_numpy(q_des, a, start_state, states, sens, applied)
+
+    def _task_step_compiled(self, q_des, a, start_state, states, sens, applied=None) -> dict:
+        """:meth:`_task_step_numpy`'s quantities from one compiled loop over envs
+        (``envs._task_kernel``); command resampling, noise and the curriculum stay here."""
+        cfg, N, nj, nl = self.cfg, self.N, self.nj, self.nl
+        s = sens[:, -1]
+        if self.terrain is None:
+            ground_feet, ground_base, ground_scan = self._flat_ground
+        else:
+            foot_pos = s[:, self._s_fpos]
+            ground_feet = self.terrain_height(foot_pos[..., :2])
+            ground_base = self.terrain_height(s[:, self._s_pos][:, :2])
+            ground_scan = self.terrain_height(foot_pos[:, :, None, :2] + self._scan_offsets)
+        f = lambda *shape: np.empty(shape)  # noqa: E731
+        b = lambda *shape: np.empty(shape, dtype=bool)  # noqa: E731
+        obs, priv = f(N, self.obs_dim), f(N, self.priv_dim)
+        reward, r_track, r_torque, r_smooth = f(N), f(N), f(N), f(N)
+        joint_torque, body_contact, com_frame = f(N, nj), b(N, len(self.contact_bodies)), f(N, 2)
+        foot_contact, desired_contact, foot_vel = b(N, nl), b(N, nl), f(N, nl, 2)
+        foot_slip, foot_height, tracking_error = f(N, nl), f(N, nl), f(N, 1)
+        terminated, truncated = b(N), b(N)
+        command = self.command.copy()
+        r = self.randomization
+        _task_kernel.task_step(
+            states, sens, start_state, q_des, a, q_des if applied is None else applied,
+            *self._kernel_layout, np.ascontiguousarray(r.kp), np.ascontiguousarray(r.kd),
+            self._kernel_sensors_and_layout[0], *self._kernel_sensors_and_layout[1],
+            ground_feet, ground_base, ground_scan, self._scan_offsets, r.ground_friction, command,
+            self.episode_time, self.step_count, self.air_time, self.swing_max, self.clearance,
+            self.err_hist, self.q_des_hist, self.action_hist,
+            obs, priv, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
+            com_frame, foot_contact, desired_contact, foot_vel, foot_slip, foot_height,
+            tracking_error, terminated, truncated,
+        )  # fmt: skip
+        lin_vel_b, ang_vel_b = s[:, self._s_linvel], s[:, self._s_gyro]
+        if self.curriculum is not None:
+            progress, moving = command_progress(command[:, :2], lin_vel_b[:, :2])
+            self.trav_sum += np.where(moving, progress, 0.0)
+            self.trav_count += moving
+        resample = self.episode_time >= self.next_resample - 1e-9
+        if resample.any():
+            idx = np.flatnonzero(resample)
+            self._sample_commands(idx)
+            self.next_resample[idx] += cfg.command_resample_s
+            obs[idx, :3] = self.command[idx]
+        if cfg.randomization.observation_noise > 0:
+            obs += self.rng.uniform(-1, 1, obs.shape) * self._obs_noise
+        last = states[:, -1]
+        signals = {
+            "joint_pos": last[:, self._kernel_layout[0]],
+            "joint_vel": last[:, self._kernel_layout[1]],
+            "joint_torque": joint_torque,
+            "body_contact": body_contact,
+            "com_frame": com_frame,
+            "foot_contact": foot_contact,
+            "desired_contact": desired_contact,
+            "orthogonal_velocity": np.stack(
+                [lin_vel_b[:, 2], ang_vel_b[:, 0], ang_vel_b[:, 1]], -1
+            ),
+            "foot_velocity_xy": foot_vel,
+            "foot_slip": foot_slip,
+            "foot_clearance": self.clearance.copy(),
+            "foot_height": foot_height,
+            "command": command,
+            "base_lin_vel": lin_vel_b,
+            "base_ang_vel": ang_vel_b,
+            "tracking_error": tracking_error,
+        }
+        return {
+            "observation": obs,
+            "privileged": priv,
+            "reward": reward,
+            "reward_terms": {"tracking": r_track, "torque": r_torque, "smoothness": r_smooth},
+            "signals": signals,
+            "terminated": terminated,
+            "truncated": truncated,
+        }
+
+    def _task_step_numpy(self, q_des, a, start_state, states, sens, applied=None) -> dict:
+        """The task's arithmetic in vectorised numpy: the reference of the compiled path."""
         cfg = self.cfg
         dt = cfg.policy_dt
         nq = self.model.nq

@@ -1,0 +1,190 @@
+"""The task's per-step arithmetic as one compiled loop over envs (numba).
+
+:meth:`envs.core.LocomotionCore._task_step_numpy` is the reference: vectorised numpy, ~100 array
+operations per control step, each a few µs of dispatch on arrays of a few hundred numbers — at
+N = 64 that costs a third of the physics time. :func:`task_step` computes the same quantities in
+one pass per env (torques, contacts, feet, rewards, histories, termination, o_t and p_t) and is
+tested against the reference (``tests/test_task_kernel.py``). What is rare or random (command
+resampling, observation noise, the curriculum's progress, blow-up handling) stays in Python.
+
+``numba`` is an optional dependency: without it the core runs the numpy reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+try:
+    import numba
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is absent
+    numba = None
+    HAVE_NUMBA = False
+
+__all__ = ["HAVE_NUMBA", "task_step"]
+
+
+def _task_step(
+    states, sens, start_state, q_des, a, applied,  # physics of this step, actions
+    qpos_idx, qvel_idx, ctrl_low, ctrl_high, kp, kd, torque_limits,  # joints
+    s_quat, s_gyro, s_linvel, s_pos, s_fpos, s_fvel, s_touch, s_contact, contact_body,  # sensors
+    phase_offsets, q_nominal, hist_steps, params,  # layout and scalars
+    ground_feet, ground_base, ground_scan, scan_offsets, ground_friction, command,  # terrain
+    episode_time, step_count, air_time, swing_max, clearance, err_hist, q_des_hist,  # state
+    action_hist,
+    observation, privileged, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
+    com_frame, foot_contact, desired_contact, foot_velocity_xy, foot_slip, foot_height,
+    tracking_error, terminated, truncated,  # outputs
+):  # fmt: skip
+    N, dec = states.shape[0], states.shape[1]
+    nj, nl, nb = qpos_idx.shape[0], s_touch.shape[0], body_contact.shape[1]
+    n_scan = scan_offsets.shape[0]
+    n_hist = err_hist.shape[1]
+    (dt, sim_dt, freq, foot_radius, k_track, exp_kernel, k_torque, k_smooth, fall_height,
+     fall_tilt, nominal_height, max_steps) = params  # fmt: skip
+    two_pi_f = 2.0 * math.pi * freq
+    for n in range(N):
+        # --- torques the PD law applied in each substep (on the state before it)
+        tau_sq = 0.0
+        for j in range(nj):
+            tgt = min(max(applied[n, j], ctrl_low[j]), ctrl_high[j])
+            best, best_abs = 0.0, -1.0
+            for k in range(dec):
+                if k == 0:
+                    qp, dqp = start_state[n, qpos_idx[j]], start_state[n, qvel_idx[j]]
+                else:
+                    qp, dqp = states[n, k - 1, qpos_idx[j]], states[n, k - 1, qvel_idx[j]]
+                demand = kp[n, j] * (tgt - qp) - kd[n, j] * dqp
+                if abs(demand) > best_abs:
+                    best, best_abs = demand, abs(demand)
+                lim = torque_limits[j]
+                t = min(max(demand, -lim), lim)
+                tau_sq += t * t
+            joint_torque[n, j] = best
+        s = sens[n, dec - 1]
+        # --- base: gravity in the body frame, velocities
+        w, x, y, z = s[s_quat[0]], s[s_quat[1]], s[s_quat[2]], s[s_quat[3]]
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / norm, x / norm, y / norm, z / norm
+        gx = -(2.0 * (x * z - w * y))
+        gy = -(2.0 * (y * z + w * x))
+        gz = -(1.0 - 2.0 * (x * x + y * y))
+        # --- time, phase
+        episode_time[n] += dt
+        step_count[n] += 1
+        # --- feet
+        for leg in range(nl):
+            phase = two_pi_f * episode_time[n] + phase_offsets[leg]
+            desired = math.sin(phase) >= 0.0
+            desired_contact[n, leg] = desired
+            contact = s[s_touch[leg]] > 0.0
+            foot_contact[n, leg] = contact
+            fh = s[s_fpos[leg, 2]] - foot_radius - ground_feet[n, leg]
+            foot_height[n, leg] = fh
+            slip_sum, n_in, impulse = 0.0, 0, 0.0
+            for k in range(dec):
+                touch = sens[n, k, s_touch[leg]]
+                impulse += touch
+                if touch > 0.0:
+                    vx, vy = sens[n, k, s_fvel[leg, 0]], sens[n, k, s_fvel[leg, 1]]
+                    slip_sum += math.sqrt(vx * vx + vy * vy)
+                    n_in += 1
+            foot_slip[n, leg] = slip_sum / n_in if n_in > 0 else 0.0
+            privileged[n, 5 + nb + leg] = impulse * sim_dt
+            if contact:
+                foot_velocity_xy[n, leg, 0] = s[s_fvel[leg, 0]]
+                foot_velocity_xy[n, leg, 1] = s[s_fvel[leg, 1]]
+            else:
+                foot_velocity_xy[n, leg, 0] = 0.0
+                foot_velocity_xy[n, leg, 1] = 0.0
+            air_time[n, leg] = 0.0 if contact else air_time[n, leg] + dt
+            # clearance: a swing's peak foot height, recorded when that swing ends
+            swing = not desired
+            if math.sin(phase - two_pi_f * dt) < 0.0 and not swing:
+                clearance[n, leg] = swing_max[n, leg]
+            swing_max[n, leg] = max(swing_max[n, leg], fh) if swing else 0.0
+        for b in range(nb):
+            body_contact[n, b] = False
+        for g in range(s_contact.shape[0]):
+            for k in range(dec):
+                if sens[n, k, s_contact[g]] > 0.0:
+                    body_contact[n, contact_body[g]] = True
+        # --- rewards
+        ex = command[n, 0] - s[s_linvel[0]]
+        ey = command[n, 1] - s[s_linvel[1]]
+        ew = command[n, 2] - s[s_gyro[2]]
+        err_xy, err_wz = ex * ex + ey * ey, ew * ew
+        tracking_error[n, 0] = err_xy + err_wz
+        if exp_kernel > 0.0:
+            r_track[n] = k_track * (math.exp(-err_xy) + math.exp(-1.5 * err_wz))
+        else:
+            r_track[n] = -k_track * (err_xy + err_wz)
+        r_torque[n] = -k_torque * tau_sq / dec
+        d1, d2 = 0.0, 0.0
+        for j in range(nj):
+            q1, q2 = q_des_hist[n, 0, j], q_des_hist[n, 1, j]
+            d1 += (q_des[n, j] - q1) ** 2
+            d2 += (q_des[n, j] - 2.0 * q1 + q2) ** 2
+        r_smooth[n] = -k_smooth * (d1 + d2)
+        reward[n] = r_track[n] + r_torque[n] + r_smooth[n]
+        # --- histories (after the rewards, which use the previous targets)
+        last = states[n, dec - 1]
+        for h in range(n_hist - 1, 0, -1):
+            for c in range(2 * nj):
+                err_hist[n, h, c] = err_hist[n, h - 1, c]
+        for j in range(nj):
+            err_hist[n, 0, j] = q_des[n, j] - last[qpos_idx[j]]
+            err_hist[n, 0, nj + j] = last[qvel_idx[j]]
+            q_des_hist[n, 1, j] = q_des_hist[n, 0, j]
+            q_des_hist[n, 0, j] = q_des[n, j]
+            action_hist[n, 1, j] = action_hist[n, 0, j]
+            action_hist[n, 0, j] = a[n, j]
+        # --- termination
+        tilt = math.acos(min(max(-gz, -1.0), 1.0))
+        base_height = s[s_pos[2]] - ground_base[n]
+        com_frame[n, 0] = base_height / nominal_height
+        com_frame[n, 1] = tilt
+        fallen = base_height < fall_height or tilt > fall_tilt
+        terminated[n] = fallen
+        truncated[n] = step_count[n] >= max_steps and not fallen
+        # --- o_t: command, gravity, ω, q − q₀, q̇, error history, action history, clock
+        o = observation[n]
+        o[0], o[1], o[2] = command[n, 0], command[n, 1], command[n, 2]
+        o[3], o[4], o[5] = gx, gy, gz
+        o[6], o[7], o[8] = s[s_gyro[0]], s[s_gyro[1]], s[s_gyro[2]]
+        i = 9
+        for j in range(nj):
+            o[i + j] = last[qpos_idx[j]] - q_nominal[j]
+            o[i + nj + j] = last[qvel_idx[j]]
+        i += 2 * nj
+        for h in hist_steps:
+            for c in range(2 * nj):
+                o[i + c] = err_hist[n, h, c]
+            i += 2 * nj
+        for h in range(2):
+            for j in range(nj):
+                o[i + j] = action_hist[n, h, j]
+            i += nj
+        for leg in range(nl):
+            phase = two_pi_f * episode_time[n] + phase_offsets[leg]
+            o[i + leg] = math.cos(phase)
+            o[i + nl + leg] = math.sin(phase)
+        # --- p_t: friction, height, v, body contact, impulse (above), air time, clearance, scan
+        p = privileged[n]
+        p[0], p[1] = ground_friction[n], base_height
+        p[2], p[3], p[4] = s[s_linvel[0]], s[s_linvel[1]], s[s_linvel[2]]
+        for b in range(nb):
+            p[5 + b] = 1.0 if body_contact[n, b] else 0.0
+        i = 5 + nb + nl
+        for leg in range(nl):
+            p[i + leg] = air_time[n, leg]
+            p[i + nl + leg] = clearance[n, leg]
+        i += 2 * nl
+        for leg in range(nl):
+            fz = s[s_fpos[leg, 2]]
+            for k in range(n_scan):
+                p[i + leg * n_scan + k] = fz - ground_scan[n, leg, k]
+
+
+task_step = numba.njit(cache=True, nogil=True)(_task_step) if HAVE_NUMBA else None
