@@ -134,7 +134,7 @@ def time_env_and_replay(
 
 def _step_breakdown(env, steps: int, td, action_std: float) -> dict[str, float]:
     """Where one control step's time goes (ms), from timers around the layers of the stack:
-    MuJoCo's rollout, the numpy task (``LocomotionCore.step`` around it), the numpy → TensorDict
+    MuJoCo's rollout, the task step (``LocomotionCore.step`` around it; compiled or numpy), the numpy → TensorDict
     conversion (``LeggedLocomotion._step`` around that), the cost transform, and the rest
     (TorchRL's ``step_and_maybe_reset`` machinery, partial resets, the random action)."""
     base = env.base_env
@@ -170,7 +170,7 @@ def _step_breakdown(env, steps: int, td, action_std: float) -> dict[str, float]:
     ms = {k: 1e3 * v / steps for k, v in acc.items()}
     return {
         "physics_ms": ms["physics"],
-        "task_numpy_ms": ms["core"] - ms["physics"],
+        "task_ms": ms["core"] - ms["physics"],
         "to_tensordict_ms": ms["base"] - ms["core"],
         "cost_transform_ms": ms["cost"],
         "torchrl_rest_ms": 1e3 * total / steps - ms["base"] - ms["cost"],
@@ -277,15 +277,17 @@ def main() -> None:
     default = next(iter(SOLVERS))
     # DR rows: all six randomisations on (DomainRandomization.paper()); rough rows: every env on
     # its own tile, the five types mixed, at the last stage, all randomisations on (issue 5)
+    # task-kernel rows: the numpy reference of the task step instead of the compiled loop
     configs = (
-        [(n, s, 1, "flat", False) for s in SOLVERS for n in (64, 256)]
-        + [(n, default, 2, "flat", False) for n in (64, 256)]
-        + [(n, default, 1, "flat", True) for n in (64, 256)]
-        + [(n, default, 1, "mixed", True) for n in (64, 256)]
-        + [(n, default, 1, "mixed, 10 cm", True) for n in (64, 256)]
-        + [(n, PYRAMIDAL, 1, "mixed, 10 cm", True) for n in (64, 256)]
+        [(n, s, 1, "flat", False, "numba") for s in SOLVERS for n in (64, 256)]
+        + [(n, default, 1, "flat", False, "numpy") for n in (64, 256)]
+        + [(n, default, 2, "flat", False, "numba") for n in (64, 256)]
+        + [(n, default, 1, "flat", True, "numba") for n in (64, 256)]
+        + [(n, default, 1, "mixed", True, "numba") for n in (64, 256)]
+        + [(n, default, 1, "mixed, 10 cm", True, "numba") for n in (64, 256)]
+        + [(n, PYRAMIDAL, 1, "mixed, 10 cm", True, "numba") for n in (64, 256)]
     )
-    for n, solver, torch_threads, terrain, dr in tqdm(configs, desc="configs"):
+    for n, solver, torch_threads, terrain, dr, kernel in tqdm(configs, desc="configs"):
         torch.set_num_threads(torch_threads)
         stage = 0 if terrain == "flat" else 9
         cfg = LocomotionConfig(
@@ -296,18 +298,22 @@ def main() -> None:
             terrain_resolution=0.1 if "10 cm" in terrain else 0.05,
             terrain_stage=stage,
             randomization=DomainRandomization.paper() if dr else DomainRandomization(),
+            task_kernel=kernel,
         )
         res = time_env_and_replay(cfg, args.steps, args.rounds, args.action_std)
         label = "flat" if terrain == "flat" else f"{terrain}, stage 9"
         rows.append(
             {"terrain": label, "randomization": "all six" if dr else "off", "solver": solver,
-             "N": n, "torch_threads": torch_threads, **res}
+             "task_kernel": kernel, "N": n, "torch_threads": torch_threads, **res}
         )  # fmt: skip
     # every row is compared with the flat row of the same N and solver (no randomisation)
     flat = {
         (r["N"], r["solver"]): r["env_steps_per_s"]
         for r in rows
-        if r["terrain"] == "flat" and r["torch_threads"] == 1 and r["randomization"] == "off"
+        if r["terrain"] == "flat"
+        and r["torch_threads"] == 1
+        and r["randomization"] == "off"
+        and r["task_kernel"] == "numba"
     }
     for r in rows:
         r["env_vs_flat_same_N"] = r["env_steps_per_s"] / flat[(r["N"], r["solver"])]
@@ -315,7 +321,8 @@ def main() -> None:
     fig, ax = subplots(figsize=(8, 4))
     labels = [
         f"{r['terrain'].split(',')[0]}{'+DR' if r['randomization'] != 'off' else ''}, "
-        f"{r['solver'].split(',')[0]}\nN={r['N']}, t={r['torch_threads']}"
+        f"{r['solver'].split(',')[0]}{', numpy task' if r['task_kernel'] == 'numpy' else ''}"
+        f"\nN={r['N']}, t={r['torch_threads']}"
         for r in rows
     ]
     x = np.arange(len(rows))
@@ -328,7 +335,8 @@ def main() -> None:
     ax.legend()
     save_plot(fig, "env_throughput")
     notes = "\n".join(
-        f"- N = {r['N']}, torch threads {r['torch_threads']}: env / raw = {r['env_over_raw']:.2f} "
+        f"- N = {r['N']}, torch threads {r['torch_threads']}, task {r['task_kernel']}: "
+        f"env / raw = {r['env_over_raw']:.2f} "
         f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}; TorchRL + cost-transform floor "
         f"{r['torchrl_floor_ms_per_step']:.2f} ms/step, so at most {r['max_ratio_given_floor']:.2f} is reachable"
         for r in rows
@@ -344,7 +352,7 @@ def main() -> None:
     notes += "\n\nWhere a step's time goes (ms per control step, default solver, flat, no randomisation):\n\n"
     notes += markdown_table(
         [r for r in rows if r["solver"] == default and r["randomization"] == "off"],
-        ["N", "torch_threads", "physics_ms", "task_numpy_ms", "to_tensordict_ms",
+        ["N", "torch_threads", "task_kernel", "physics_ms", "task_ms", "to_tensordict_ms",
          "cost_transform_ms", "torchrl_rest_ms"],
     )  # fmt: skip
     phys = physics_breakdown()
