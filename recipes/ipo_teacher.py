@@ -138,7 +138,9 @@ class TeacherConfig:
     actor_cells: tuple[int, ...] = (128, 64, 32)
     """Hidden layers of the actor MLP. legged_gym's flat-ground size; on this machine the update
     (critic fitting and the TRPO step) took 1.0–1.2 s per 512 × 24 batch with it against
-    1.75–2.1 s with (256, 128, 64) — 5.0–5.6k instead of 3.5–4.1k steps/s in the same hour."""
+    1.75–2.1 s with (256, 128, 64) — 5.0–5.6k instead of 3.5–4.1k steps/s in the same hour.
+    Seeds 0 / 1: 0.165 / 0.236 (v3's larger nets: 0.169 / 0.250), ahead of v3 per env step in
+    the middle of training (benchmarks/results/teacher_default/README.md)."""
     critic_cells: tuple[int, ...] = (128, 64, 32)
     """Hidden layers of the value and cost critics (see ``actor_cells``)."""
     latent_dim: int = 16
