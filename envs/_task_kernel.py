@@ -1,18 +1,23 @@
 """The task's per-step arithmetic as one compiled loop over envs (numba).
 
-:meth:`envs.core.LocomotionCore._task_step_numpy` is the reference: vectorised numpy, ~100 array
+:func:`envs._task_numpy.task_step_numpy` is the reference: vectorised numpy, ~100 array
 operations per control step, each a few µs of dispatch on arrays of a few hundred numbers — at
-N = 64 that costs a third of the physics time. :func:`task_step` computes the same quantities in
+N = 64 that took half as long as the physics (``benchmarks/results/env_throughput.md``). :func:`task_step` computes the same quantities in
 one pass per env (torques, contacts, feet, rewards, histories, termination, o_t and p_t) and is
 tested against the reference (``tests/test_task_kernel.py``). What is rare or random (command
 resampling, observation noise, the curriculum's progress, blow-up handling) stays in Python.
 
-``numba`` is an optional dependency: without it the core runs the numpy reference.
+``numba`` is a dependency of the package; where it is missing, ``task_kernel="numba"`` (the
+default) raises an error that says so, and ``task_kernel="numpy"`` runs the reference.
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
+
+from envs.measures import command_progress
 
 try:
     import numba
@@ -22,12 +27,12 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
     HAVE_NUMBA = False
 
-__all__ = ["HAVE_NUMBA", "task_step"]
+__all__ = ["HAVE_NUMBA", "CompiledTaskStep", "task_step"]
 
 
 def _task_step(
-    states, sens, start_state, q_des, a, applied,  # physics of this step, actions
-    qpos_idx, qvel_idx, ctrl_low, ctrl_high, kp, kd, torque_limits,  # joints
+    states, sens, start_state, q_des, a, applied, kp, kd,  # physics of this step, actions, gains
+    qpos_idx, qvel_idx, ctrl_low, ctrl_high, torque_limits,  # joints
     s_quat, s_gyro, s_linvel, s_pos, s_fpos, s_fvel, s_touch, s_contact, contact_body,  # sensors
     phase_offsets, q_nominal, hist_steps, params,  # layout and scalars
     ground_feet, ground_base, ground_scan, scan_offsets, ground_friction, command,  # terrain
@@ -188,3 +193,117 @@ def _task_step(
 
 
 task_step = numba.njit(cache=True, nogil=True)(_task_step) if HAVE_NUMBA else None
+
+
+class CompiledTaskStep:
+    """``envs._task_numpy.task_step_numpy``'s quantities from :func:`task_step`, for one core.
+
+    Holds the static arrays the kernel reads (sensor and joint addresses, gains, scalars); per
+    step it allocates the outputs, runs the kernel, and does in Python what is rare or random:
+    the curriculum's progress, command resampling (patched into o_t) and observation noise.
+    """
+
+    def __init__(self, core) -> None:
+        if not HAVE_NUMBA:
+            raise ValueError(
+                "LocomotionConfig.task_kernel: 'numba' needs the numba package "
+                "(pip install numba), or use 'numpy'."
+            )
+        self.core = core
+        cfg = core.cfg
+        ar = lambda sl: np.arange(sl.start, sl.stop)  # noqa: E731
+        # addresses in a FULLPHYSICS state row: [time, qpos, qvel, ...]
+        self._qpos_idx = 1 + core._qpos_adr
+        self._qvel_idx = 1 + core.model.nq + core._qvel_adr
+        self._static = (
+            self._qpos_idx, self._qvel_idx, core._ctrl_low, core._ctrl_high, core.torque_limits,
+            ar(core._s_quat), ar(core._s_gyro), ar(core._s_linvel), ar(core._s_pos),
+            core._s_fpos, core._s_fvel, core._s_touch, core._s_contact, core._contact_body_index,
+            core.phase_offsets, core.q_nominal, np.asarray(core._history_steps(), dtype=np.int64),
+            (
+                cfg.policy_dt, cfg.sim_dt, cfg.gait_frequency, core.foot_radius, cfg.k_tracking,
+                float(cfg.tracking_kernel == "exp"), core.k_torque, cfg.k_smoothness,
+                cfg.fall_height_ratio * core.nominal_height, cfg.fall_tilt, core.nominal_height,
+                float(cfg.max_episode_steps),
+            ),
+        )  # fmt: skip
+        P = core.cfg.height_scan_points
+        self._flat_ground = (
+            np.zeros((core.N, core.nl)),
+            np.zeros(core.N),
+            np.zeros((core.N, core.nl, P)),
+        )
+
+    def __call__(self, q_des, a, start_state, states, sens, applied=None) -> dict:
+        core = self.core
+        cfg, N, nj, nl = core.cfg, core.N, core.nj, core.nl
+        s = sens[:, -1]
+        if core.terrain is None:
+            ground_feet, ground_base, ground_scan = self._flat_ground
+        else:
+            foot_pos = s[:, core._s_fpos]
+            ground_feet = core.terrain_height(foot_pos[..., :2])
+            ground_base = core.terrain_height(s[:, core._s_pos][:, :2])
+            ground_scan = core.terrain_height(foot_pos[:, :, None, :2] + core._scan_offsets)
+        f = lambda *shape: np.empty(shape)  # noqa: E731
+        b = lambda *shape: np.empty(shape, dtype=bool)  # noqa: E731
+        obs, priv = f(N, core.obs_dim), f(N, core.priv_dim)
+        reward, r_track, r_torque, r_smooth = f(N), f(N), f(N), f(N)
+        joint_torque, body_contact, com_frame = f(N, nj), b(N, len(core.contact_bodies)), f(N, 2)
+        foot_contact, desired_contact, foot_vel = b(N, nl), b(N, nl), f(N, nl, 2)
+        foot_slip, foot_height, tracking_error = f(N, nl), f(N, nl), f(N, 1)
+        terminated, truncated = b(N), b(N)
+        command = core.command.copy()
+        r = core.randomization
+        task_step(
+            states, sens, start_state, q_des, a, q_des if applied is None else applied,
+            np.ascontiguousarray(r.kp), np.ascontiguousarray(r.kd), *self._static, ground_feet, ground_base, ground_scan, core._scan_offsets, r.ground_friction, command,
+            core.episode_time, core.step_count, core.air_time, core.swing_max, core.clearance,
+            core.err_hist, core.q_des_hist, core.action_hist,
+            obs, priv, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
+            com_frame, foot_contact, desired_contact, foot_vel, foot_slip, foot_height,
+            tracking_error, terminated, truncated,
+        )  # fmt: skip
+        lin_vel_b, ang_vel_b = s[:, core._s_linvel], s[:, core._s_gyro]
+        if core.curriculum is not None:
+            progress, moving = command_progress(command[:, :2], lin_vel_b[:, :2])
+            core.trav_sum += np.where(moving, progress, 0.0)
+            core.trav_count += moving
+        resample = core.episode_time >= core.next_resample - 1e-9
+        if resample.any():
+            idx = np.flatnonzero(resample)
+            core._sample_commands(idx)
+            core.next_resample[idx] += cfg.command_resample_s
+            obs[idx, :3] = core.command[idx]
+        if cfg.randomization.observation_noise > 0:
+            obs += core.rng.uniform(-1, 1, obs.shape) * core._obs_noise
+        last = states[:, -1]
+        signals = {
+            "joint_pos": last[:, self._qpos_idx],
+            "joint_vel": last[:, self._qvel_idx],
+            "joint_torque": joint_torque,
+            "body_contact": body_contact,
+            "com_frame": com_frame,
+            "foot_contact": foot_contact,
+            "desired_contact": desired_contact,
+            "orthogonal_velocity": np.stack(
+                [lin_vel_b[:, 2], ang_vel_b[:, 0], ang_vel_b[:, 1]], -1
+            ),
+            "foot_velocity_xy": foot_vel,
+            "foot_slip": foot_slip,
+            "foot_clearance": core.clearance.copy(),
+            "foot_height": foot_height,
+            "command": command,
+            "base_lin_vel": lin_vel_b,
+            "base_ang_vel": ang_vel_b,
+            "tracking_error": tracking_error,
+        }
+        return {
+            "observation": obs,
+            "privileged": priv,
+            "reward": reward,
+            "reward_terms": {"tracking": r_track, "torque": r_torque, "smoothness": r_smooth},
+            "signals": signals,
+            "terminated": terminated,
+            "truncated": truncated,
+        }

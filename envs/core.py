@@ -20,8 +20,9 @@ import numpy as np
 from mujoco import rollout
 
 from envs import _task_kernel
+from envs._task_numpy import task_step_numpy
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
-from envs.measures import command_progress, gravity_in_body
+from envs.measures import gravity_in_body
 from envs.randomization import Randomizer, observation_noise_scale
 from envs.robots import (
     FLOOR_GEOM,
@@ -165,37 +166,10 @@ class LocomotionCore:
         # rollout's output buffers, reused every step (no per-step allocation)
         self._out_state = np.zeros((N, config.decimation, self.nstate))
         self._out_sens = np.zeros((N, config.decimation, m.nsensordata))
-        # the compiled task step (numba) and the static arrays it reads
-        self.use_task_kernel = config.task_kernel == "numba"
-        if self.use_task_kernel and not _task_kernel.HAVE_NUMBA:
-            raise ValueError(
-                "LocomotionConfig.task_kernel: 'numba' needs the numba package "
-                "(pip install numba), or use 'numpy'."
-            )
-        ar = lambda sl: np.arange(sl.start, sl.stop)  # noqa: E731
-        self._kernel_layout = (
-            1 + self._qpos_adr,
-            1 + m.nq + self._qvel_adr,
-            self._ctrl_low,
-            self._ctrl_high,
+        # the compiled task step (numba; None: the numpy reference)
+        self._compiled_task_step = (
+            _task_kernel.CompiledTaskStep(self) if config.task_kernel == "numba" else None
         )
-        self._kernel_sensors_and_layout = (
-            self.torque_limits,
-            (
-                ar(self._s_quat), ar(self._s_gyro), ar(self._s_linvel), ar(self._s_pos),
-                self._s_fpos, self._s_fvel, self._s_touch, self._s_contact,
-                self._contact_body_index, self.phase_offsets, self.q_nominal,
-                np.asarray(self._history_steps(), dtype=np.int64),
-                (
-                    config.policy_dt, config.sim_dt, config.gait_frequency, self.foot_radius,
-                    config.k_tracking, float(config.tracking_kernel == "exp"), self.k_torque,
-                    config.k_smoothness, config.fall_height_ratio * self.nominal_height,
-                    config.fall_tilt, self.nominal_height, float(config.max_episode_steps),
-                ),
-            ),
-        )  # fmt: skip
-        P = config.height_scan_points
-        self._flat_ground = (np.zeros((N, self.nl)), np.zeros(N), np.zeros((N, self.nl, P)))
 
     # ------------------------------------------------------------------ checkpointing
     #: Attributes that change while the env runs (everything else is derived from the config).
@@ -441,208 +415,15 @@ class LocomotionCore:
         self._last_obs = {"observation": out["observation"], "privileged": out["privileged"]}
         return out
 
+    @property
+    def use_task_kernel(self) -> bool:
+        """Whether the task step runs compiled (``LocomotionConfig.task_kernel``)."""
+        return self._compiled_task_step is not None
+
     def _task_step(self, q_des, a, start_state, states, sens, applied=None) -> dict:
-        if self.use_task_kernel:
-            return self._task_step_compiled(q_des, a, start_state, states, sens, applied)
-        return self._task_step_numpy(q_des, a, start_state, states, sens, applied)
-
-    def _task_step_compiled(self, q_des, a, start_state, states, sens, applied=None) -> dict:
-        """:meth:`_task_step_numpy`'s quantities from one compiled loop over envs
-        (``envs._task_kernel``); command resampling, noise and the curriculum stay here."""
-        cfg, N, nj, nl = self.cfg, self.N, self.nj, self.nl
-        s = sens[:, -1]
-        if self.terrain is None:
-            ground_feet, ground_base, ground_scan = self._flat_ground
-        else:
-            foot_pos = s[:, self._s_fpos]
-            ground_feet = self.terrain_height(foot_pos[..., :2])
-            ground_base = self.terrain_height(s[:, self._s_pos][:, :2])
-            ground_scan = self.terrain_height(foot_pos[:, :, None, :2] + self._scan_offsets)
-        f = lambda *shape: np.empty(shape)  # noqa: E731
-        b = lambda *shape: np.empty(shape, dtype=bool)  # noqa: E731
-        obs, priv = f(N, self.obs_dim), f(N, self.priv_dim)
-        reward, r_track, r_torque, r_smooth = f(N), f(N), f(N), f(N)
-        joint_torque, body_contact, com_frame = f(N, nj), b(N, len(self.contact_bodies)), f(N, 2)
-        foot_contact, desired_contact, foot_vel = b(N, nl), b(N, nl), f(N, nl, 2)
-        foot_slip, foot_height, tracking_error = f(N, nl), f(N, nl), f(N, 1)
-        terminated, truncated = b(N), b(N)
-        command = self.command.copy()
-        r = self.randomization
-        _task_kernel.task_step(
-            states, sens, start_state, q_des, a, q_des if applied is None else applied,
-            *self._kernel_layout, np.ascontiguousarray(r.kp), np.ascontiguousarray(r.kd),
-            self._kernel_sensors_and_layout[0], *self._kernel_sensors_and_layout[1],
-            ground_feet, ground_base, ground_scan, self._scan_offsets, r.ground_friction, command,
-            self.episode_time, self.step_count, self.air_time, self.swing_max, self.clearance,
-            self.err_hist, self.q_des_hist, self.action_hist,
-            obs, priv, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
-            com_frame, foot_contact, desired_contact, foot_vel, foot_slip, foot_height,
-            tracking_error, terminated, truncated,
-        )  # fmt: skip
-        lin_vel_b, ang_vel_b = s[:, self._s_linvel], s[:, self._s_gyro]
-        if self.curriculum is not None:
-            progress, moving = command_progress(command[:, :2], lin_vel_b[:, :2])
-            self.trav_sum += np.where(moving, progress, 0.0)
-            self.trav_count += moving
-        resample = self.episode_time >= self.next_resample - 1e-9
-        if resample.any():
-            idx = np.flatnonzero(resample)
-            self._sample_commands(idx)
-            self.next_resample[idx] += cfg.command_resample_s
-            obs[idx, :3] = self.command[idx]
-        if cfg.randomization.observation_noise > 0:
-            obs += self.rng.uniform(-1, 1, obs.shape) * self._obs_noise
-        last = states[:, -1]
-        signals = {
-            "joint_pos": last[:, self._kernel_layout[0]],
-            "joint_vel": last[:, self._kernel_layout[1]],
-            "joint_torque": joint_torque,
-            "body_contact": body_contact,
-            "com_frame": com_frame,
-            "foot_contact": foot_contact,
-            "desired_contact": desired_contact,
-            "orthogonal_velocity": np.stack(
-                [lin_vel_b[:, 2], ang_vel_b[:, 0], ang_vel_b[:, 1]], -1
-            ),
-            "foot_velocity_xy": foot_vel,
-            "foot_slip": foot_slip,
-            "foot_clearance": self.clearance.copy(),
-            "foot_height": foot_height,
-            "command": command,
-            "base_lin_vel": lin_vel_b,
-            "base_ang_vel": ang_vel_b,
-            "tracking_error": tracking_error,
-        }
-        return {
-            "observation": obs,
-            "privileged": priv,
-            "reward": reward,
-            "reward_terms": {"tracking": r_track, "torque": r_torque, "smoothness": r_smooth},
-            "signals": signals,
-            "terminated": terminated,
-            "truncated": truncated,
-        }
-
-    def _task_step_numpy(self, q_des, a, start_state, states, sens, applied=None) -> dict:
-        """The task's arithmetic in vectorised numpy: the reference of the compiled path."""
-        cfg = self.cfg
-        dt = cfg.policy_dt
-        nq = self.model.nq
-        q_sub = states[:, :, 1 + self._qpos_adr]  # after each substep
-        dq_sub = states[:, :, 1 + nq + self._qvel_adr]
-        # The PD law of substep k acts on the state *before* it, on the target MuJoCo clamps to
-        # the actuator's ctrlrange: that is the torque the robot actually gets.
-        q_pre = np.concatenate([start_state[:, None, 1 + self._qpos_adr], q_sub[:, :-1]], 1)
-        dq_pre = np.concatenate([start_state[:, None, 1 + nq + self._qvel_adr], dq_sub[:, :-1]], 1)
-        target = np.clip(q_des if applied is None else applied, self._ctrl_low, self._ctrl_high)
-        kp, kd = self.randomization.kp[:, None], self.randomization.kd[:, None]
-        tau_demand = kp * (target[:, None] - q_pre) - kd * dq_pre  # [N, dec, nj]
-        tau = np.clip(tau_demand, -self.torque_limits, self.torque_limits)
-        q, dq = q_sub[:, -1], dq_sub[:, -1]
-        s = sens[:, -1]
-        gravity_b = gravity_in_body(s[:, self._s_quat])
-        lin_vel_b, ang_vel_b = s[:, self._s_linvel], s[:, self._s_gyro]
-        base_pos = s[:, self._s_pos]
-        foot_pos = s[:, self._s_fpos]  # [N, L, 3]
-        foot_vel_sub = sens[:, :, self._s_fvel]  # [N, dec, L, 3]
-        touch_sub = sens[:, :, self._s_touch]  # [N, dec, L]
-        contact_sub = sens[:, :, self._s_contact] > 0  # [N, dec, G]
-
-        # --- time, phase, commands
-        self.episode_time += dt
-        self.step_count += 1
-        phase = 2 * np.pi * cfg.gait_frequency * self.episode_time[:, None] + self.phase_offsets
-        desired_contact = np.sin(phase) >= 0  # swing iff sin Φ < 0
-
-        # --- contacts and feet
-        foot_contact = touch_sub[:, -1] > 0
-        ground = self.terrain_height(foot_pos[..., :2])
-        foot_height = foot_pos[..., 2] - self.foot_radius - ground
-        in_contact_sub = touch_sub > 0
-        slip = np.linalg.norm(foot_vel_sub[..., :2], axis=-1)  # [N, dec, L]
-        n_contact = in_contact_sub.sum(1)
-        foot_slip = np.where(
-            n_contact > 0, (slip * in_contact_sub).sum(1) / np.maximum(n_contact, 1), 0.0
-        )
-        foot_impulse = touch_sub.sum(1) * cfg.sim_dt
-        self.air_time = np.where(foot_contact, 0.0, self.air_time + dt)
-        swing = ~desired_contact
-        # clearance: a swing's peak foot height, recorded when that swing ends (swing → stance)
-        prev_phase = phase - 2 * np.pi * cfg.gait_frequency * dt
-        swing_ended = (np.sin(prev_phase) < 0) & ~swing
-        self.clearance = np.where(swing_ended, self.swing_max, self.clearance)
-        self.swing_max = np.where(swing, np.maximum(self.swing_max, foot_height), 0.0)
-        body_contact = (contact_sub.any(1) @ self._geom_to_body) > 0
-
-        # --- rewards
-        if self.curriculum is not None:  # the episode's traversability, reported at its reset
-            progress, moving = command_progress(self.command[:, :2], lin_vel_b[:, :2])
-            self.trav_sum += np.where(moving, progress, 0.0)
-            self.trav_count += moving
-        err_xy = ((self.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
-        err_wz = (self.command[:, 2] - ang_vel_b[:, 2]) ** 2
-        if cfg.tracking_kernel == "l2":
-            r_track = -cfg.k_tracking * (err_xy + err_wz)
-        else:
-            r_track = cfg.k_tracking * (np.exp(-err_xy) + np.exp(-1.5 * err_wz))
-        r_torque = -self.k_torque * (tau**2).sum(-1).mean(1)
-        q1, q2 = self.q_des_hist[:, 0], self.q_des_hist[:, 1]
-        r_smooth = -cfg.k_smoothness * (
-            ((q_des - q1) ** 2).sum(1) + ((q_des - 2 * q1 + q2) ** 2).sum(1)
-        )
-
-        # --- histories (after rewards, which use the previous targets)
-        self.err_hist = np.roll(self.err_hist, 1, axis=1)
-        self.err_hist[:, 0] = np.concatenate([q_des - q, dq], -1)
-        self.q_des_hist = np.stack([q_des, q1], 1)
-        self.action_hist = np.stack([a, self.action_hist[:, 0]], 1)
-
-        # --- termination
-        tilt = np.arccos(np.clip(-gravity_b[:, 2], -1, 1))
-        base_height = base_pos[:, 2] - self.terrain_height(base_pos[:, :2])
-        fallen = (base_height < cfg.fall_height_ratio * self.nominal_height) | (
-            tilt > cfg.fall_tilt
-        )
-        timeout = self.step_count >= cfg.max_episode_steps
-
-        signals = {
-            "joint_pos": q,
-            "joint_vel": dq,
-            "joint_torque": np.take_along_axis(
-                tau_demand, np.abs(tau_demand).argmax(1)[:, None], 1
-            )[:, 0],
-            "body_contact": body_contact,
-            "com_frame": np.stack([base_height / self.nominal_height, tilt], -1),
-            "foot_contact": foot_contact,
-            "desired_contact": desired_contact,
-            "orthogonal_velocity": np.stack(
-                [lin_vel_b[:, 2], ang_vel_b[:, 0], ang_vel_b[:, 1]], -1
-            ),
-            "foot_velocity_xy": np.where(foot_contact[..., None], foot_vel_sub[:, -1, :, :2], 0.0),
-            "foot_slip": foot_slip,
-            "foot_clearance": self.clearance.copy(),
-            "foot_height": foot_height,
-            "command": self.command.copy(),
-            "base_lin_vel": lin_vel_b,
-            "base_ang_vel": ang_vel_b,
-            "tracking_error": (err_xy + err_wz)[:, None],
-        }
-        # New commands take effect from the next observation on (r_t used the command in o_t).
-        resample = self.episode_time >= self.next_resample - 1e-9
-        if resample.any():
-            idx = np.flatnonzero(resample)
-            self._sample_commands(idx)
-            self.next_resample[idx] += cfg.command_resample_s
-        obs = self._observe(None, gravity_b, ang_vel_b, q, dq, phase, base_height, lin_vel_b,
-                            body_contact, foot_impulse, foot_pos)  # fmt: skip
-        return {
-            **obs,
-            "reward": r_track + r_torque + r_smooth,
-            "reward_terms": {"tracking": r_track, "torque": r_torque, "smoothness": r_smooth},
-            "signals": signals,
-            "terminated": fallen,
-            "truncated": timeout & ~fallen,
-        }
+        if self._compiled_task_step is not None:
+            return self._compiled_task_step(q_des, a, start_state, states, sens, applied)
+        return task_step_numpy(self, q_des, a, start_state, states, sens, applied)
 
     # ------------------------------------------------------------------ observations
     def _observe(
