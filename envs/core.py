@@ -7,7 +7,10 @@ Physics runs through ``mujoco.rollout`` (``nthread`` threads) on a ``[N, nstate]
 physics states; PD control happens inside MuJoCo (position actuators, ``ctrl = q_des``). Everything
 the task needs is read from sensors over the ``decimation`` substeps that ``rollout`` returns —
 base pose and velocities, foot positions/velocities/touch, and one contact sensor per non-foot
-collision geom — so there is no per-env Python loop over contacts.
+collision geom — so there is no per-env Python loop over contacts. The arithmetic of a step after
+the physics (torques, feet, rewards, histories, o_t, p_t) runs as one compiled loop over envs
+(``envs._task_kernel``, numba) or as its vectorised numpy reference (``envs._task_numpy``),
+chosen by ``LocomotionConfig.task_kernel``; the two are tested equal step by step.
 """
 
 from __future__ import annotations
