@@ -17,8 +17,6 @@ import math
 
 import numpy as np
 
-from envs.measures import command_progress
-
 try:
     import numba
 
@@ -236,7 +234,7 @@ class CompiledTaskStep:
 
     def __call__(self, q_des, a, start_state, states, sens, applied=None) -> dict:
         core = self.core
-        cfg, N, nj, nl = core.cfg, core.N, core.nj, core.nl
+        N, nj, nl = core.N, core.nj, core.nl
         s = sens[:, -1]
         if core.terrain is None:
             ground_feet, ground_base, ground_scan = self._flat_ground
@@ -257,7 +255,8 @@ class CompiledTaskStep:
         r = core.randomization
         task_step(
             states, sens, start_state, q_des, a, q_des if applied is None else applied,
-            np.ascontiguousarray(r.kp), np.ascontiguousarray(r.kd), *self._static, ground_feet, ground_base, ground_scan, core._scan_offsets, r.ground_friction, command,
+            np.ascontiguousarray(r.kp), np.ascontiguousarray(r.kd), *self._static,
+            ground_feet, ground_base, ground_scan, core._scan_offsets, r.ground_friction, command,
             core.episode_time, core.step_count, core.air_time, core.swing_max, core.clearance,
             core.err_hist, core.q_des_hist, core.action_hist,
             obs, priv, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
@@ -265,18 +264,10 @@ class CompiledTaskStep:
             tracking_error, terminated, truncated,
         )  # fmt: skip
         lin_vel_b, ang_vel_b = s[:, core._s_linvel], s[:, core._s_gyro]
-        if core.curriculum is not None:
-            progress, moving = command_progress(command[:, :2], lin_vel_b[:, :2])
-            core.trav_sum += np.where(moving, progress, 0.0)
-            core.trav_count += moving
-        resample = core.episode_time >= core.next_resample - 1e-9
-        if resample.any():
-            idx = np.flatnonzero(resample)
-            core._sample_commands(idx)
-            core.next_resample[idx] += cfg.command_resample_s
-            obs[idx, :3] = core.command[idx]
-        if cfg.randomization.observation_noise > 0:
-            obs += core.rng.uniform(-1, 1, obs.shape) * core._obs_noise
+        core._track_traversability(command[:, :2], lin_vel_b[:, :2])
+        idx = core._resample_due_commands()
+        obs[idx, :3] = core.command[idx]  # o_t carries the new command (the kernel wrote the old)
+        obs = core._add_observation_noise(obs)
         last = states[:, -1]
         signals = {
             "joint_pos": last[:, self._qpos_idx],

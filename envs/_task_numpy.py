@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from envs.measures import command_progress, gravity_in_body
+from envs.measures import gravity_in_body
 
 __all__ = ["task_step_numpy"]
 
@@ -67,10 +67,7 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
     body_contact = (contact_sub.any(1) @ core._geom_to_body) > 0
 
     # --- rewards
-    if core.curriculum is not None:  # the episode's traversability, reported at its reset
-        progress, moving = command_progress(core.command[:, :2], lin_vel_b[:, :2])
-        core.trav_sum += np.where(moving, progress, 0.0)
-        core.trav_count += moving
+    core._track_traversability(core.command[:, :2], lin_vel_b[:, :2])
     err_xy = ((core.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
     err_wz = (core.command[:, 2] - ang_vel_b[:, 2]) ** 2
     if cfg.tracking_kernel == "l2":
@@ -115,12 +112,7 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
         "base_ang_vel": ang_vel_b,
         "tracking_error": (err_xy + err_wz)[:, None],
     }
-    # New commands take effect from the next observation on (r_t used the command in o_t).
-    resample = core.episode_time >= core.next_resample - 1e-9
-    if resample.any():
-        idx = np.flatnonzero(resample)
-        core._sample_commands(idx)
-        core.next_resample[idx] += cfg.command_resample_s
+    core._resample_due_commands()
     obs = core._observe(None, gravity_b, ang_vel_b, q, dq, phase, base_height, lin_vel_b,
                         body_contact, foot_impulse, foot_pos)  # fmt: skip
     return {

@@ -25,7 +25,7 @@ from mujoco import rollout
 from envs import _task_kernel
 from envs._task_numpy import task_step_numpy
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
-from envs.measures import gravity_in_body
+from envs.measures import command_progress, gravity_in_body
 from envs.randomization import Randomizer, observation_noise_scale
 from envs.robots import (
     FLOOR_GEOM,
@@ -312,6 +312,29 @@ class LocomotionCore:
             0.0, self.cfg.command_resample_s, self.N
         )
 
+    # ------------------------------------------------------------------ per-step bookkeeping
+    # (shared by both task-step implementations; the RNG is drawn in this order: commands, noise)
+    def _track_traversability(self, command_xy: np.ndarray, vel_xy: np.ndarray) -> None:
+        """Accumulates the episode's traversability (reported to the curriculum at its reset)."""
+        if self.curriculum is not None:
+            progress, moving = command_progress(command_xy, vel_xy)
+            self.trav_sum += np.where(moving, progress, 0.0)
+            self.trav_count += moving
+
+    def _resample_due_commands(self) -> np.ndarray:
+        """Draws new commands where their resample time has come; returns those rows. They take
+        effect from the next observation on (r_t used the command in o_t)."""
+        idx = np.flatnonzero(self.episode_time >= self.next_resample - 1e-9)
+        if idx.size:
+            self._sample_commands(idx)
+            self.next_resample[idx] += self.cfg.command_resample_s
+        return idx
+
+    def _add_observation_noise(self, observation: np.ndarray) -> np.ndarray:
+        if self.cfg.randomization.observation_noise > 0:
+            return observation + self.rng.uniform(-1, 1, observation.shape) * self._obs_noise
+        return observation
+
     def _sample_commands(self, idx: np.ndarray) -> None:
         c = self.cfg
         lo = np.array([c.command_vx[0], c.command_vy[0], c.command_wz[0]])
@@ -474,8 +497,7 @@ class LocomotionCore:
             ],
             -1,
         )
-        if self.cfg.randomization.observation_noise > 0:
-            observation = observation + self.rng.uniform(-1, 1, observation.shape) * self._obs_noise
+        observation = self._add_observation_noise(observation)
         scan_xy = foot_pos[:, :, None, :2] + self._scan_offsets  # [n, L, P, 2]
         scan = (foot_pos[:, :, None, 2] - self.terrain_height(scan_xy, rows)).reshape(n, -1)
         privileged = np.concatenate(
