@@ -123,11 +123,19 @@ class TeacherConfig:
     """Initial action std (state independent). From 0.3 the first ~8 min went into shrinking it
     to 0.1 while the mean barely moved (benchmarks/results/teacher_default/README.md); 0.6
     drowned the signal in jitter."""
-    min_std: float = 0.1
-    """Floor of the action std. Without it the std fell to 0.05 within 20 min and, the TRPO step
-    being KL-bounded (mean step ∝ σ√δ), the mean's steps shrank with it; at 0.1 the stochastic
-    policy still meets every limit in training (floor_seed1: orthogonal velocity 0.31–0.33 <
-    0.35)."""
+    min_std: float = 0.05
+    """Floor of the action std; with ``std_decay_steps`` > 0, where the std schedule ends.
+    Learned without a floor, the std fell to 0.05 within 20 min and, the TRPO step being
+    KL-bounded (mean step ∝ σ√δ), the mean's steps shrank with it."""
+    std_decay_steps: int = 5_000_000
+    """> 0: the std is not learned but scheduled — it falls linearly from ``init_std`` to
+    ``min_std`` over this many env steps, and the trust region grows as
+    δ·(init_std / std)², so the mean's step (∝ σ√δ) stays what it was at ``init_std``. Why:
+    the exploration noise itself costs constraint budget — the v4 seed-0 policy, deterministic,
+    has orthogonal velocity 0.147; with std 0.05 / 0.1 on its actions 0.202 / 0.314 of the
+    0.35 limit — so at a fixed 0.1 the barrier sat near its wall all run (0.31–0.33 in
+    training), while starting at 0.05 slowed learning the trot (gait cost 0.29 instead of 0.16
+    at 10 min, seed 1). 0: the std is learned, floored at ``min_std``."""
     normalize_inputs: bool = True
     """Running mean/std normalisation of ``[observation, privileged]`` inside the actor and both
     critics (``RunningNormalizer``, updated after each policy update). Raw, the base velocity the
@@ -208,7 +216,7 @@ class TeacherConfig:
 # Values for fields that older runs' config.json lack, as those runs ran (``load_config``). Set
 # after the class: a string-annotated ClassVar is not recognised when the script runs as
 # ``__main__`` under another runner (``python -m cProfile``), and a dict field is refused.
-TeacherConfig.LEGACY_DEFAULTS = {"normalize_inputs": False}
+TeacherConfig.LEGACY_DEFAULTS = {"normalize_inputs": False, "std_decay_steps": 0}
 
 PRESETS: dict[str, dict] = {
     "default": {},
@@ -223,6 +231,7 @@ PRESETS: dict[str, dict] = {
         eval_every_minutes=0.0,
         checkpoint_every=2,
         video_seconds=1.0,
+        std_decay_steps=64 * 16 * 4,  # the schedule ends within the run (resume test covers it)
     ),
 }
 
@@ -264,6 +273,8 @@ def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, M
         min_std=cfg.min_std,
         normalize_inputs=cfg.normalize_inputs,
     )
+    if cfg.std_decay_steps > 0:  # scheduled, not learned (``scheduled_std``)
+        actor.net.head.std_parameter.requires_grad_(False)
     width = core.obs_dim + core.priv_dim
     value_net = MLP(
         in_features=width, out_features=1, num_cells=list(cfg.critic_cells), activation_class=nn.ELU
@@ -333,6 +344,14 @@ def collect(env, actor, td, steps: int):
             step_td, td = env.step_and_maybe_reset(td)
             out.append(step_td)
     return torch.stack(out, dim=1).contiguous(), td
+
+
+def scheduled_std(cfg: TeacherConfig, steps: int) -> float | None:
+    """The action std after ``steps`` env steps (``std_decay_steps``); None: the std is learned."""
+    if cfg.std_decay_steps <= 0:
+        return None
+    f = min(1.0, steps / cfg.std_decay_steps)
+    return cfg.init_std + f * (cfg.min_std - cfg.init_std)
 
 
 def fit_critics(critic_loss, critic_opt, batch, cfg: TeacherConfig) -> float:
@@ -459,6 +478,11 @@ def main(argv: list[str] | None = None) -> Path:
     )
     while not budget.reached(elapsed, steps):
         t0 = time.perf_counter()
+        std = scheduled_std(cfg, steps)
+        if std is not None:  # set before collecting: the batch's policy is the one updated
+            actor.net.head.set_std(std)
+            if hasattr(updater, "max_kl"):
+                updater.max_kl = cfg.max_kl * (cfg.init_std / std) ** 2
         batch, td = collect(env, actor, td, cfg.steps_per_iteration)
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
@@ -491,6 +515,7 @@ def main(argv: list[str] | None = None) -> Path:
             },
             **{f"cost/{n}": c for n, c in zip(constraints.names, cost.tolist())},
             "action_std": float(batch["scale"].mean()),
+            **({"max_kl": updater.max_kl} if hasattr(updater, "max_kl") else {}),
             "critic_loss": critic_total,
             "episodes_done": float(nxt["done"].sum()),
             "falls": float(nxt["terminated"].sum()),

@@ -124,3 +124,15 @@ def test_teacher_actor_std_floor_clamps_and_stops_the_std_gradient():
         TeacherActor(obs_dim=5, privileged_dim=3, action_dim=2, init_std=0.05, min_std=0.1)
     with pytest.raises(ValueError, match="min_std"):
         TeacherActor(obs_dim=5, privileged_dim=3, action_dim=2, min_std=0.0)
+
+
+def test_set_std_sets_every_dimension_and_refuses_values_below_the_floor():
+    actor = TeacherActor(obs_dim=5, privileged_dim=3, action_dim=2, init_std=0.2, min_std=0.05)
+    td = TensorDict({"observation": torch.randn(4, 5), "privileged": torch.randn(4, 3)}, [4])
+    head = actor.net.head
+    head.set_std(0.07)
+    torch.testing.assert_close(actor(td.clone())["scale"], torch.full((4, 2), 0.07))
+    head.set_std(0.05)  # the floor itself is allowed
+    torch.testing.assert_close(actor(td.clone())["scale"], torch.full((4, 2), 0.05))
+    with pytest.raises(ValueError, match="set_std.*min_std"):
+        head.set_std(0.04)

@@ -127,9 +127,13 @@ def test_init_from_starts_from_the_given_runs_networks(reference_run, tmp_path):
     def actor_state(run):
         return load_checkpoint(run / "checkpoints" / "latest.pt")["actor"]
 
-    def actor_weights(run):  # parameters; the input normaliser's statistics are checked below
+    std_key = "net.head.scale.state_independent_scale"  # the smoke preset schedules the std
+    std_suffix = "head.scale.state_independent_scale"  # (the state dict has it twice)
+
+    def actor_weights(run):  # learned parameters; normaliser statistics and std checked below
         sd = actor_state(run)
-        return torch.cat([v.flatten() for k, v in sorted(sd.items()) if "normalizer" not in k])
+        keep = [k for k in sorted(sd) if "normalizer" not in k and not k.endswith(std_suffix)]
+        return torch.cat([sd[k].flatten() for k in keep])
 
     common = ["--budget-steps", "1024", "--eval-envs", "2", "--video", "false"]
     for name, extra in (("tuned", ["--init-from", str(reference_run)]), ("fresh", [])):
@@ -142,6 +146,11 @@ def test_init_from_starts_from_the_given_runs_networks(reference_run, tmp_path):
     near = (actor_weights(tmp_path / "tuned") - ref).norm() / ref.norm()
     far = (actor_weights(tmp_path / "fresh") - ref).norm() / ref.norm()
     assert near < 0.05 < far, (float(near), float(far))
+    # the reference ended its schedule at min_std; a run from it starts the schedule again
+    torch.testing.assert_close(actor_state(reference_run)[std_key].exp(), torch.full((12,), 0.05))
+    torch.testing.assert_close(
+        actor_state(tmp_path / "tuned")[std_key].exp(), torch.full((12,), 0.1)
+    )
     # The normaliser continues from the reference's statistics: one more 1024-step batch merged.
     key = "net.normalizer.count"
     ref_n, tuned_n = (float(actor_state(r)[key]) for r in (reference_run, tmp_path / "tuned"))
@@ -187,3 +196,14 @@ def test_student_evaluate_and_export_on_the_smoke_teacher(reference_run, tmp_pat
         assert (run / "export" / f"{kind}.pt").is_file() and (
             run / "export" / f"{kind}.onnx"
         ).is_file()
+
+
+def test_std_schedule_and_trust_region_follow_the_env_steps(reference_run):
+    # smoke: 6 iterations of 64 × 16 = 1024 steps, std 0.1 → 0.05 over 4096 steps, δ = 0.02:
+    # iteration k collects after 1024·(k − 1) steps, so std = 0.1 − 0.05·min(1, (k − 1) / 4)
+    # and δ = 0.02·(0.1 / std)² (hand values)
+    std = [0.1, 0.0875, 0.075, 0.0625, 0.05, 0.05]
+    kl = [0.02, 0.0261224, 0.0355556, 0.0512, 0.08, 0.08]
+    rows = _rows(reference_run)
+    assert [float(r["action_std"]) for r in rows] == pytest.approx(std, rel=1e-5)
+    assert [float(r["max_kl"]) for r in rows] == pytest.approx(kl, rel=1e-5)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -71,6 +72,21 @@ class GaussianHead(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.scale(self.mean(x))
+
+    @property
+    def std_parameter(self) -> nn.Parameter:
+        """The learned ``log_std`` (one per action dimension)."""
+        return self.scale.state_independent_scale
+
+    @torch.no_grad()
+    def set_std(self, std: float) -> None:
+        """Sets the std of every action dimension to ``std`` (≥ ``min_std``): a std schedule.
+        Freeze :attr:`std_parameter` (``requires_grad_(False)``) so no optimiser moves it."""
+        if not std >= self.scale.scale_lb:
+            raise ValueError(
+                f"GaussianHead.set_std: 'std' must be >= min_std ({self.scale.scale_lb}), got {std}."
+            )
+        self.std_parameter.fill_(math.log(std))
 
 
 class TeacherActorNet(nn.Module):
