@@ -123,19 +123,21 @@ class TeacherConfig:
     """Initial action std (state independent). From 0.3 the first ~8 min went into shrinking it
     to 0.1 while the mean barely moved (benchmarks/results/teacher_default/README.md); 0.6
     drowned the signal in jitter."""
-    min_std: float = 0.05
+    min_std: float = 0.1
     """Floor of the action std; with ``std_decay_steps`` > 0, where the std schedule ends.
     Learned without a floor, the std fell to 0.05 within 20 min and, the TRPO step being
-    KL-bounded (mean step ∝ σ√δ), the mean's steps shrank with it."""
-    std_decay_steps: int = 5_000_000
+    KL-bounded (mean step ∝ σ√δ), the mean's steps shrank with it; at the 0.1 floor it stays
+    there all run (the learned std presses against it)."""
+    std_decay_steps: int = 0
     """> 0: the std is not learned but scheduled — it falls linearly from ``init_std`` to
-    ``min_std`` over this many env steps, and the trust region grows as
-    δ·(init_std / std)², so the mean's step (∝ σ√δ) stays what it was at ``init_std``. Why:
-    the exploration noise itself costs constraint budget — the v4 seed-0 policy, deterministic,
-    has orthogonal velocity 0.147; with std 0.05 / 0.1 on its actions 0.202 / 0.314 of the
-    0.35 limit — so at a fixed 0.1 the barrier sat near its wall all run (0.31–0.33 in
-    training), while starting at 0.05 slowed learning the trot (gait cost 0.29 instead of 0.16
-    at 10 min, seed 1). 0: the std is learned, floored at ``min_std``."""
+    ``min_std`` over this many env steps, and the trust region grows as δ·(init_std / std)², so
+    the mean's step (∝ σ√δ) stays what it was at ``init_std``. 0 (default): learned, floored at
+    ``min_std``. Motive: the exploration noise itself costs constraint budget (the v4 seed-0
+    policy has orthogonal velocity 0.147 deterministic, 0.202 / 0.314 with std 0.05 / 0.1 on its
+    actions, against a 0.35 limit). Measured on seed 1 (benchmarks/results/teacher_default/
+    README.md): a fixed 0.05 from the start learned the trot slower (0.805 at 15 min, v4 0.489);
+    0.1 → 0.05 over 5 M steps was ahead at 15 min (0.435) but behind v4 per env step by 30 min
+    (0.351 at 10.3 M steps, v4 0.279), so it is not the default."""
     normalize_inputs: bool = True
     """Running mean/std normalisation of ``[observation, privileged]`` inside the actor and both
     critics (``RunningNormalizer``, updated after each policy update). Raw, the base velocity the
