@@ -165,6 +165,51 @@ def test_mirrored_physical_state_gives_mirrored_observation():
     )
 
 
+def test_mirrored_tilted_moving_robot_gives_mirrored_observation_and_privileged():
+    # The static test above leaves gravity, angular and linear velocity at trivial values; here
+    # env 0 is rolled, pitched, translating and rotating, env 1 is its mirror image about the
+    # world XZ plane (= the base's at zero yaw): roll → −roll, v_y → −v_y, ω → (−ω_x, ω_y, −ω_z)
+    # (a pseudo-vector), joints by Ψ_a. Ψ_s of env 0's o_t and p_t must be env 1's.
+    import mujoco
+
+    from envs.core import _FULL
+
+    core = _core(init_noise=0.0, num_envs=2)
+    core.reset()
+    mirror_state, mirror_action = mirror_functions(core)
+    m, d = core.model, mujoco.MjData(core.model)
+
+    def quat(axis, angle):
+        q = np.zeros(4)
+        mujoco.mju_axisAngle2Quat(q, np.asarray(axis, float), angle)
+        return q
+
+    def pose(i, roll, v, w, dq_sign):
+        mujoco.mj_setState(m, d, core.state[i], _FULL)
+        q_b = np.zeros(4)
+        mujoco.mju_mulQuat(q_b, quat([0, 1, 0], 0.15), quat([1, 0, 0], roll))  # pitch · roll
+        d.qpos[3:7] = q_b
+        d.qvel[0:3], d.qvel[3:6] = v, w
+        dq = np.linspace(-1.0, 1.2, core.nj)
+        d.qvel[core._qvel_adr] = dq if dq_sign else mirror_action(torch.as_tensor(dq)).numpy()
+        mujoco.mj_forward(m, d)
+        mujoco.mj_getState(m, d, core.state[i], _FULL)
+        core.sensordata[i] = d.sensordata
+
+    pose(0, 0.2, [0.3, 0.2, 0.05], [0.4, -0.3, 0.25], True)
+    pose(1, -0.2, [0.3, -0.2, 0.05], [-0.4, -0.3, -0.25], False)
+    core.command[:] = [[0.5, 0.3, 0.2], [0.5, -0.3, -0.2]]
+    out = core._observe()
+    o, p = (torch.as_tensor(out[k], dtype=torch.float32) for k in ("observation", "privileged"))
+    assert o[0, 3:9].abs().min() > 1e-3  # gravity and angular velocity are non-trivial
+    clock = slice(core.obs_dim - 2 * core.nl, core.obs_dim)
+    mirrored = mirror_state.observation(o[:1])
+    torch.testing.assert_close(
+        mirrored[:, : clock.start], o[1:, : clock.start], atol=1e-5, rtol=1e-5
+    )
+    torch.testing.assert_close(mirror_state.privileged(p[:1]), p[1:], atol=1e-5, rtol=1e-5)
+
+
 def test_same_seed_same_rollout_different_seed_different_commands():
     def run(seed):
         env = LeggedLocomotion(num_envs=4, seed=seed)

@@ -30,3 +30,17 @@ def test_cmdp_demo_runs_end_to_end():
     # header + limits + one row per iteration with 10 constraint columns
     rows = [line.split() for line in lines if line.split()[0] in ("0", "1")]
     assert len(rows) == 2 and all(len(r) == 4 + 10 for r in rows)
+
+
+def test_every_recipe_help_lists_its_flags():
+    # argparse %-formats help text: a docstring with "17% more" once broke --help
+    for script, flag in (
+        ("recipes/ipo_teacher.py", "--critic-epochs"),
+        ("recipes/student.py", "--budget-minutes"),
+        ("recipes/evaluate.py", "--command-response"),
+        ("recipes/export.py", "run_dir"),
+    ):
+        out = subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True,
+                             text=True, timeout=120)  # fmt: skip
+        assert out.returncode == 0, (script, out.stderr[-1000:])
+        assert flag in out.stdout, script

@@ -102,9 +102,9 @@ def parse_config(
         hint, flag = hints[f.name], "--" + f.name.replace("_", "-")
         origin = typing.get_origin(hint)
         default = getattr(defaults, f.name)
-        kw: dict[str, Any] = dict(
-            default=argparse.SUPPRESS, help=f"{docs.get(f.name, '')} (default: {default})"
-        )
+        text = f"{docs.get(f.name, '')} (default: {default})"
+        # argparse %-formats help strings: a literal "%" in a docstring would break --help
+        kw: dict[str, Any] = dict(default=argparse.SUPPRESS, help=text.replace("%", "%%"))
         if f.name == "preset":
             kw["choices"] = list(presets)
         if origin is dict:
