@@ -136,8 +136,8 @@ class TeacherConfig:
     policy has orthogonal velocity 0.147 deterministic, 0.202 / 0.314 with std 0.05 / 0.1 on its
     actions, against a 0.35 limit). Measured on seed 1 (benchmarks/results/teacher_default/
     README.md): a fixed 0.05 from the start learned the trot slower (0.805 at 15 min, v4 0.489);
-    0.1 → 0.05 over 5 M steps was ahead at 15 min (0.435) but behind v4 per env step by 30 min
-    (0.351 at 10.3 M steps, v4 0.279), so it is not the default."""
+    0.1 → 0.05 over 5 M steps was ahead at 15 min (0.436) but behind v4 per env step by 30 min
+    (0.352 at 10.3 M steps, v4 0.279), so it is not the default."""
     normalize_inputs: bool = True
     """Running mean/std normalisation of ``[observation, privileged]`` inside the actor and both
     critics (``RunningNormalizer``, updated after each policy update). Raw, the base velocity the
@@ -165,9 +165,12 @@ class TeacherConfig:
     """k_c of the tracking reward."""
     k_smoothness: float = 0.06
     """k_s of the smoothness reward."""
-    torque_scale: float = 1.0
-    """s_τ in k_τ = s_τ·k̂_τ·m̄/m — the one reward knob the paper adjusts per robot (0.2 learned
-    slower here: benchmarks/results/teacher_default/README.md)."""
+    torque_scale: float = 0.5
+    """s_τ in k_τ = s_τ·k̂_τ·m̄/m — the one reward knob the paper adjusts per robot. With s_τ 1 the
+    Go1 walker followed half the forward command ((1, 0, 0) → 0.50 m/s; an 8-min fine-tune at 0.3
+    took its v_x error part 0.082 → 0.038); from scratch, seed 1 reached 0.189 with 0.5 against
+    0.236 with 1, ahead at every evaluation from 10 min on (0.2 learned slower in the first
+    15 min: benchmarks/results/teacher_default/README.md)."""
     command_vx: tuple[float, float] = (-1.0, 1.0)
     """Forward velocity command range (m/s)."""
     command_vy: tuple[float, float] = (-0.5, 0.5)
