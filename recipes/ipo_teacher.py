@@ -236,7 +236,10 @@ PRESETS: dict[str, dict] = {
         eval_every_minutes=0.0,
         checkpoint_every=2,
         video_seconds=1.0,
-        std_decay_steps=64 * 16 * 4,  # the schedule ends within the run (resume test covers it)
+        # the std schedule (off by default) runs to its end within the run, so the resume test
+        # covers it
+        std_decay_steps=64 * 16 * 4,
+        min_std=0.05,
     ),
 }
 
