@@ -81,7 +81,6 @@ def time_env_and_replay(
         _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
     rollout_fn = core._rollout.rollout
     m = core.model
-    models = m if core._dr.models is None else core._dr.models  # per-env models under DR
     out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
     env_rates, raw_rates, ratios, recorded = [], [], [], []
 
@@ -99,7 +98,8 @@ def time_env_and_replay(
         core._rollout.rollout = rollout_fn
         t = time.perf_counter()
         for state, ctrl in recorded:  # identical physics work, nothing else
-            rollout_fn(models, core._datas, state, ctrl, state=out_state, sensordata=out_sens)
+            rollout_fn(core._models, core._datas, state, ctrl, skip_checks=True,
+                       nstep=cfg.decimation, state=out_state, sensordata=out_sens)  # fmt: skip
         raw_rate = cfg.num_envs * steps / (time.perf_counter() - t)
         env_rates.append(env_rate)
         raw_rates.append(raw_rate)

@@ -136,6 +136,8 @@ class LocomotionCore:
         # domain randomisation: per-env models (model-level properties) and the values applied
         self._dr = Randomizer(config.randomization, self)
         self.randomization = self._dr.nominal.copy()
+        # one model per env, as rollout's unchecked fast path takes them (shared or randomised)
+        self._models = self._dr.models if self._dr.models is not None else [self.model] * N
         if self.tiles is not None:
             # MuJoCo's compiler rescales an hfield's data to [0, 1]; written after compilation it
             # keeps the asset's fixed height range (and each per-env model gets its own tile)
@@ -169,6 +171,8 @@ class LocomotionCore:
         # rollout's output buffers, reused every step (no per-step allocation)
         self._out_state = np.zeros((N, config.decimation, self.nstate))
         self._out_sens = np.zeros((N, config.decimation, m.nsensordata))
+        self._ctrl = np.zeros((N, config.decimation, m.nu))  # PD targets per substep
+        self._act_identity = bool(np.array_equal(self._act_order, np.arange(m.nu)))
         # the compiled task step (numba; None: the numpy reference)
         self._compiled_task_step = (
             _task_kernel.CompiledTaskStep(self) if config.task_kernel == "numba" else None
@@ -368,7 +372,8 @@ class LocomotionCore:
             -cfg.action_clip,
             cfg.action_clip,
         )
-        a = np.nan_to_num(a)
+        if np.isnan(a).any():  # a NaN action holds the nominal target (nan_to_num is slow)
+            a = np.nan_to_num(a)
         q_des = self.q_nominal + cfg.action_scale * a
         # Control latency: env i applies the target chosen randomization.latency[i] steps ago.
         if self.target_queue.shape[1] > 1:
@@ -377,20 +382,19 @@ class LocomotionCore:
             applied = self.target_queue[np.arange(N), self.randomization.latency]
         else:
             applied = q_des
-        ctrl = np.empty((N, cfg.decimation, self.model.nu))
-        ctrl[:, :, self._act_order] = applied[:, None, :]
+        ctrl = self._ctrl
+        if self._act_identity:
+            ctrl[:] = applied[:, None, :]
+        else:
+            ctrl[:, :, self._act_order] = applied[:, None, :]
         t_prev = self.state[:, 0].copy()
-        bad_before = ~np.isfinite(self.state).all(1)
-        self.state[bad_before] = self._home_state  # never feed NaN to the simulator
-        start_state = self.state.copy()  # the PD law of substep 0 acts on this state
-        states, sens = self._rollout.rollout(
-            self.model if self._dr.models is None else self._dr.models,
-            self._datas,
-            self.state,
-            ctrl,
-            state=self._out_state,
-            sensordata=self._out_sens,
-        )
+        bad_before = ~np.isfinite(self.state.sum(1))  # a sum is non-finite iff an entry is
+        if bad_before.any():
+            self.state[bad_before] = self._home_state  # never feed NaN to the simulator
+        # the PD law of substep 0 acts on this state; self.state is rebound (not written) below,
+        # so this array stays as it is
+        start_state = self.state
+        states, sens = self._physics(self.state, ctrl)
         new_state = states[:, -1]
         qvel = new_state[:, 1 + self.model.nq : 1 + self.model.nq + self.model.nv]
         # MuJoCo resets a data on a bad-QACC warning; that shows as a clock that did not advance.
@@ -440,6 +444,22 @@ class LocomotionCore:
         out["signals"]["instability"] = instab[:, None]
         self._last_obs = {"observation": out["observation"], "privileged": out["privileged"]}
         return out
+
+    def _physics(self, state: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``decimation`` MuJoCo steps of every env from ``state`` [N, nstate] with the PD targets
+        ``ctrl`` [N, decimation, nu]: the states and sensor readings after each substep (views of
+        buffers reused every step). The arrays are built to ``rollout``'s layout here, so its
+        per-call checks are skipped."""
+        return self._rollout.rollout(
+            self._models,
+            self._datas,
+            np.ascontiguousarray(state),
+            ctrl,
+            skip_checks=True,
+            nstep=self.cfg.decimation,
+            state=self._out_state,
+            sensordata=self._out_sens,
+        )
 
     @property
     def use_task_kernel(self) -> bool:
