@@ -25,7 +25,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
     HAVE_NUMBA = False
 
-__all__ = ["HAVE_NUMBA", "CompiledTaskStep", "task_step"]
+__all__ = ["HAVE_NUMBA", "CompiledTaskStep", "blowups", "task_step"]
 
 
 def _task_step(
@@ -38,7 +38,8 @@ def _task_step(
     action_hist,
     observation, privileged, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
     com_frame, foot_contact, desired_contact, foot_velocity_xy, foot_slip, foot_height,
-    tracking_error, terminated, truncated,  # outputs
+    tracking_error, terminated, truncated, joint_pos, joint_vel, orthogonal_velocity,
+    base_lin_vel, base_ang_vel, foot_clearance, command_out,  # outputs
 ):  # fmt: skip
     N, dec = states.shape[0], states.shape[1]
     nj, nl, nb = qpos_idx.shape[0], s_touch.shape[0], body_contact.shape[1]
@@ -120,19 +121,30 @@ def _task_step(
         err_xy, err_wz = ex * ex + ey * ey, ew * ew
         tracking_error[n, 0] = err_xy + err_wz
         if exp_kernel > 0.0:
-            r_track[n] = k_track * (math.exp(-err_xy) + math.exp(-1.5 * err_wz))
+            rt = k_track * (math.exp(-err_xy) + math.exp(-1.5 * err_wz))
         else:
-            r_track[n] = -k_track * (err_xy + err_wz)
-        r_torque[n] = -k_torque * tau_sq / dec
+            rt = -k_track * (err_xy + err_wz)
+        rq = -k_torque * tau_sq / dec
         d1, d2 = 0.0, 0.0
         for j in range(nj):
             q1, q2 = q_des_hist[n, 0, j], q_des_hist[n, 1, j]
             d1 += (q_des[n, j] - q1) ** 2
             d2 += (q_des[n, j] - 2.0 * q1 + q2) ** 2
-        r_smooth[n] = -k_smooth * (d1 + d2)
-        reward[n] = r_track[n] + r_torque[n] + r_smooth[n]
+        rs = -k_smooth * (d1 + d2)
+        # summed in float64 whatever the outputs' dtype
+        r_track[n], r_torque[n], r_smooth[n], reward[n] = rt, rq, rs, rt + rq + rs
         # --- histories (after the rewards, which use the previous targets)
         last = states[n, dec - 1]
+        for j in range(nj):
+            joint_pos[n, j] = last[qpos_idx[j]]
+            joint_vel[n, j] = last[qvel_idx[j]]
+        for c in range(3):
+            base_lin_vel[n, c] = s[s_linvel[c]]
+            base_ang_vel[n, c] = s[s_gyro[c]]
+            command_out[n, c] = command[n, c]
+        orthogonal_velocity[n, 0] = s[s_linvel[2]]
+        orthogonal_velocity[n, 1] = s[s_gyro[0]]
+        orthogonal_velocity[n, 2] = s[s_gyro[1]]
         for h in range(n_hist - 1, 0, -1):
             for c in range(2 * nj):
                 err_hist[n, h, c] = err_hist[n, h - 1, c]
@@ -183,6 +195,7 @@ def _task_step(
         for leg in range(nl):
             p[i + leg] = air_time[n, leg]
             p[i + nl + leg] = clearance[n, leg]
+            foot_clearance[n, leg] = clearance[n, leg]
         i += 2 * nl
         for leg in range(nl):
             fz = s[s_fpos[leg, 2]]
@@ -190,7 +203,32 @@ def _task_step(
                 p[i + leg * n_scan + k] = fz - ground_scan[n, leg, k]
 
 
+def _blowups(states, sens, t_expected, qvel_start, nv, max_qvel, instab):
+    """Sets ``instab[n]`` where env ``n``'s step blew up: a non-finite state or sensor value in
+    any substep, a joint speed above ``max_qvel`` at the last one, or a clock that did not
+    reach ``t_expected[n]`` (MuJoCo resets a data on a bad-QACC warning). One pass instead of
+    numpy's eight over the rollout's buffers."""
+    N, dec = states.shape[0], states.shape[1]
+    for n in range(N):
+        bad = instab[n]
+        for k in range(dec):
+            for i in range(states.shape[2]):
+                if not math.isfinite(states[n, k, i]):
+                    bad = True
+            for i in range(sens.shape[2]):
+                if not math.isfinite(sens[n, k, i]):
+                    bad = True
+        last = states[n, dec - 1]
+        for i in range(qvel_start, qvel_start + nv):
+            if abs(last[i]) > max_qvel:
+                bad = True
+        if abs(last[0] - t_expected[n]) > 1e-6:
+            bad = True
+        instab[n] = bad
+
+
 task_step = numba.njit(cache=True, nogil=True)(_task_step) if HAVE_NUMBA else None
+blowups = numba.njit(cache=True, nogil=True)(_blowups) if HAVE_NUMBA else None
 
 
 class CompiledTaskStep:
@@ -243,7 +281,9 @@ class CompiledTaskStep:
             ground_feet = core.terrain_height(foot_pos[..., :2])
             ground_base = core.terrain_height(s[:, core._s_pos][:, :2])
             ground_scan = core.terrain_height(foot_pos[:, :, None, :2] + core._scan_offsets)
-        f = lambda *shape: np.empty(shape)  # noqa: E731
+        # outputs in the core's output dtype (float32 for TorchRL: no cast afterwards); the
+        # arithmetic is float64 either way
+        f = lambda *shape: np.empty(shape, dtype=core.output_dtype)  # noqa: E731
         b = lambda *shape: np.empty(shape, dtype=bool)  # noqa: E731
         obs, priv = f(N, core.obs_dim), f(N, core.priv_dim)
         reward, r_track, r_torque, r_smooth = f(N), f(N), f(N), f(N)
@@ -251,6 +291,9 @@ class CompiledTaskStep:
         foot_contact, desired_contact, foot_vel = b(N, nl), b(N, nl), f(N, nl, 2)
         foot_slip, foot_height, tracking_error = f(N, nl), f(N, nl), f(N, 1)
         terminated, truncated = b(N), b(N)
+        joint_pos, joint_vel, orthogonal_velocity = f(N, nj), f(N, nj), f(N, 3)
+        base_lin_vel, base_ang_vel, command_out = f(N, 3), f(N, 3), f(N, 3)
+        foot_clearance = f(N, nl)
         command = core.command.copy()
         r = core.randomization
         task_step(
@@ -261,32 +304,30 @@ class CompiledTaskStep:
             core.err_hist, core.q_des_hist, core.action_hist,
             obs, priv, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
             com_frame, foot_contact, desired_contact, foot_vel, foot_slip, foot_height,
-            tracking_error, terminated, truncated,
+            tracking_error, terminated, truncated, joint_pos, joint_vel, orthogonal_velocity,
+            base_lin_vel, base_ang_vel, foot_clearance, command_out,
         )  # fmt: skip
-        lin_vel_b, ang_vel_b = s[:, core._s_linvel], s[:, core._s_gyro]
-        core._track_traversability(command[:, :2], lin_vel_b[:, :2])
+        core._track_traversability(command[:, :2], s[:, core._s_linvel][:, :2])
         idx = core._resample_due_commands()
-        obs[idx, :3] = core.command[idx]  # o_t carries the new command (the kernel wrote the old)
-        obs = core._add_observation_noise(obs)
-        last = states[:, -1]
+        if idx.size:
+            obs[idx, :3] = core.command[idx]  # o_t carries the new command (the kernel: the old)
+        obs = core._add_observation_noise(obs).astype(core.output_dtype, copy=False)
         signals = {
-            "joint_pos": last[:, self._qpos_idx],
-            "joint_vel": last[:, self._qvel_idx],
+            "joint_pos": joint_pos,
+            "joint_vel": joint_vel,
             "joint_torque": joint_torque,
             "body_contact": body_contact,
             "com_frame": com_frame,
             "foot_contact": foot_contact,
             "desired_contact": desired_contact,
-            "orthogonal_velocity": np.stack(
-                [lin_vel_b[:, 2], ang_vel_b[:, 0], ang_vel_b[:, 1]], -1
-            ),
+            "orthogonal_velocity": orthogonal_velocity,
             "foot_velocity_xy": foot_vel,
             "foot_slip": foot_slip,
-            "foot_clearance": core.clearance.copy(),
+            "foot_clearance": foot_clearance,
             "foot_height": foot_height,
-            "command": command,
-            "base_lin_vel": lin_vel_b,
-            "base_ang_vel": ang_vel_b,
+            "command": command_out,
+            "base_lin_vel": base_lin_vel,
+            "base_ang_vel": base_ang_vel,
             "tracking_error": tracking_error,
         }
         return {

@@ -48,8 +48,15 @@ class LocomotionCore:
     ``reset(mask)`` → observations; ``step(actions)`` → observations, rewards, signals, flags.
     """
 
-    def __init__(self, config: LocomotionConfig) -> None:
+    def __init__(self, config: LocomotionConfig, output_dtype: type = np.float64) -> None:
         self.cfg = config.validate()
+        #: dtype of the float arrays :meth:`step` returns (the arithmetic is float64 either
+        #: way); the TorchRL env asks for float32, so nothing is cast after the step
+        self.output_dtype = np.dtype(output_dtype)
+        if self.output_dtype not in (np.float32, np.float64):
+            raise ValueError(
+                f"LocomotionCore: 'output_dtype' must be float32 or float64, got {output_dtype}."
+            )
         self.spec = get_robot(config.robot)
         N = config.num_envs
         self.tiles = TerrainTiles(config) if config.terrain != "flat" else None
@@ -396,15 +403,7 @@ class LocomotionCore:
         start_state = self.state
         states, sens = self._physics(self.state, ctrl)
         new_state = states[:, -1]
-        qvel = new_state[:, 1 + self.model.nq : 1 + self.model.nq + self.model.nv]
-        # MuJoCo resets a data on a bad-QACC warning; that shows as a clock that did not advance.
-        instab = (
-            bad_before
-            # a sum is non-finite iff some entry is (inf − inf = nan): one pass, no bool arrays
-            | ~np.isfinite(states.sum((1, 2)) + sens.sum((1, 2)))
-            | (np.abs(qvel) > cfg.max_joint_velocity).any(1)
-            | (np.abs(new_state[:, 0] - (t_prev + cfg.decimation * cfg.sim_dt)) > 1e-6)
-        )
+        instab = self._blowups(states, sens, t_prev + cfg.decimation * cfg.sim_dt, bad_before)
         if instab.any():
             states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
             sens = np.nan_to_num(sens, nan=0.0, posinf=0.0, neginf=0.0)
@@ -445,6 +444,24 @@ class LocomotionCore:
         self._last_obs = {"observation": out["observation"], "privileged": out["privileged"]}
         return out
 
+    def _blowups(self, states, sens, t_expected, bad_before) -> np.ndarray:
+        """Envs whose step blew up (or whose state was already bad): a non-finite value, a joint
+        faster than ``max_joint_velocity``, or a clock that did not advance (MuJoCo resets a data
+        on a bad-QACC warning). Compiled with the task step, numpy with its reference."""
+        m, vmax = self.model, self.cfg.max_joint_velocity
+        if self._compiled_task_step is not None:
+            instab = bad_before.copy()
+            _task_kernel.blowups(states, sens, t_expected, 1 + m.nq, m.nv, vmax, instab)
+            return instab
+        qvel = states[:, -1, 1 + m.nq : 1 + m.nq + m.nv]
+        return (
+            bad_before
+            | ~np.isfinite(states).all((1, 2))
+            | ~np.isfinite(sens).all((1, 2))
+            | (np.abs(qvel) > vmax).any(1)
+            | (np.abs(states[:, -1, 0] - t_expected) > 1e-6)
+        )
+
     def _physics(self, state: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``decimation`` MuJoCo steps of every env from ``state`` [N, nstate] with the PD targets
         ``ctrl`` [N, decimation, nu]: the states and sensor readings after each substep (views of
@@ -469,7 +486,8 @@ class LocomotionCore:
     def _task_step(self, q_des, a, start_state, states, sens, applied=None) -> dict:
         if self._compiled_task_step is not None:
             return self._compiled_task_step(q_des, a, start_state, states, sens, applied)
-        return task_step_numpy(self, q_des, a, start_state, states, sens, applied)
+        out = task_step_numpy(self, q_des, a, start_state, states, sens, applied)
+        return _cast_floats(out, self.output_dtype) if self.output_dtype != np.float64 else out
 
     # ------------------------------------------------------------------ observations
     def _observe(
@@ -534,6 +552,16 @@ class LocomotionCore:
             -1,
         )
         return {"observation": observation, "privileged": privileged}
+
+
+def _cast_floats(out: dict, dtype: np.dtype) -> dict:
+    """``out`` with every float array (nested dicts included) in ``dtype``."""
+    return {
+        k: _cast_floats(v, dtype)
+        if isinstance(v, dict)
+        else (v.astype(dtype) if isinstance(v, np.ndarray) and v.dtype.kind == "f" else v)
+        for k, v in out.items()
+    }
 
 
 def _bcast(mask: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -45,7 +45,7 @@ class LeggedLocomotion(EnvBase):
     def __init__(self, config: LocomotionConfig | None = None, **overrides) -> None:
         config = replace(config or LocomotionConfig(), **overrides).validate()
         self.config = config
-        self.core = LocomotionCore(config)
+        self.core = LocomotionCore(config, output_dtype=np.float32)
         super().__init__(batch_size=torch.Size([config.num_envs]), device="cpu")
         self._signal_template = self._zero_signals()  # shapes and dtypes of every signal
         self._make_specs()
@@ -113,26 +113,27 @@ class LeggedLocomotion(EnvBase):
         )
 
     # ------------------------------------------------------------------ conversion
-    def _to_td(self, obs: dict, signals: dict, reward_terms: dict) -> TensorDict:
-        N = self.core.N
+    def _to_td(self, out: dict) -> TensorDict:
+        """The step's TensorDict from :meth:`LocomotionCore.step`'s arrays, built in one go.
 
-        def t(x):
-            # numpy does the float64 -> float32 cast and torch wraps the buffer: no torch
-            # kernels (and no intra-op threads competing with rollout's) on the hot path.
-            x = np.asarray(x)
-            return torch.from_numpy(
-                np.ascontiguousarray(x, dtype=np.bool_ if x.dtype == bool else np.float32)
-            )
-
-        sig = {k: t(v).reshape(N, *self._signal_template[k].shape[1:]) for k, v in signals.items()}
+        The core writes float32 (``output_dtype``), so torch only wraps the buffers: no casts and
+        no torch kernels (nor intra-op threads competing with rollout's) on the hot path.
+        """
+        N, shapes = self.core.N, self._signal_template
+        terminated = _wrap(out["terminated"]).reshape(N, 1)
+        truncated = _wrap(out["truncated"]).reshape(N, 1)
         return TensorDict(
             {
-                "observation": t(obs["observation"]),
-                "privileged": t(obs["privileged"]),
-                "signals": TensorDict(sig, [N]),
-                "reward_terms": TensorDict(
-                    {k: t(v).reshape(N, 1) for k, v in reward_terms.items()}, [N]
-                ),
+                "observation": _wrap(out["observation"]),
+                "privileged": _wrap(out["privileged"]),
+                "reward": _wrap(out["reward"]).reshape(N, 1),
+                "signals": {
+                    k: _wrap(v).reshape(N, *shapes[k].shape[1:]) for k, v in out["signals"].items()
+                },
+                "reward_terms": {k: _wrap(v).reshape(N, 1) for k, v in out["reward_terms"].items()},
+                "terminated": terminated,
+                "truncated": truncated,
+                "done": terminated | truncated,
             },
             [N],
         )
@@ -155,19 +156,7 @@ class LeggedLocomotion(EnvBase):
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        out = self.core.step(tensordict["action"].detach().cpu().numpy())
-        td = self._to_td(out, out["signals"], out["reward_terms"])
-        terminated = torch.as_tensor(out["terminated"]).reshape(-1, 1)
-        truncated = torch.as_tensor(out["truncated"]).reshape(-1, 1)
-        td.update(
-            {
-                "reward": torch.from_numpy(out["reward"].astype(np.float32)).reshape(-1, 1),
-                "terminated": terminated,
-                "truncated": truncated,
-                "done": terminated | truncated,
-            }
-        )
-        return td
+        return self._to_td(self.core.step(tensordict["action"].detach().cpu().numpy()))
 
     def _set_seed(self, seed: int | None) -> None:
         self.core.rng = np.random.default_rng(seed)
@@ -196,3 +185,11 @@ class LeggedLocomotion(EnvBase):
     def instability_count(self) -> int:
         """Number of env resets caused by simulation blow-ups since construction."""
         return self.core.instability_count
+
+
+def _wrap(x: np.ndarray) -> torch.Tensor:
+    """A tensor over ``x``'s buffer (a copy only where ``x`` is not float32/bool and contiguous)."""
+    x = np.asarray(x)
+    return torch.from_numpy(
+        np.ascontiguousarray(x, dtype=np.bool_ if x.dtype == bool else np.float32)
+    )

@@ -104,6 +104,20 @@ def test_vector_norm_orthogonal_velocity():
     torch.testing.assert_close(VectorNorm("v")(td(v=v)), torch.tensor([(0.54) ** 0.5, 5.0]))
 
 
+@pytest.mark.parametrize("ord", [1, 2, 3, float("inf")])
+def test_vector_norms_equal_torch_linalg_for_every_order(ord):
+    """Whatever route a term takes for an order (ord 1 avoids torch's slow CPU kernel), the
+    value is torch.linalg.vector_norm's, for VectorNorm and for MaskedMean's per-element norm."""
+    g = torch.Generator().manual_seed(0)
+    v = torch.randn(5, 4, 3, generator=g)
+    mask = torch.tensor([[1, 0, 1, 1]] * 5, dtype=torch.bool)
+    ref = torch.linalg.vector_norm(v.flatten(1), ord=ord, dim=-1) * 0.5
+    torch.testing.assert_close(VectorNorm("v", ord=ord, scale=0.5)(td(v=v)), ref)
+    per = torch.linalg.vector_norm(v, ord=ord, dim=-1)
+    ref_masked = (per * mask).sum(-1) / mask.sum(-1)
+    torch.testing.assert_close(MaskedMean("v", "m", ord=ord)(td(v=v, m=mask)), ref_masked)
+
+
 def test_masked_mean_contact_velocity():
     v = torch.tensor(
         [

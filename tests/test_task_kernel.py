@@ -66,3 +66,35 @@ def test_compiled_step_equals_numpy_reference(overrides):
 def test_unknown_task_kernel_is_a_clear_error():
     with pytest.raises(ValueError, match="task_kernel"):
         LocomotionConfig(task_kernel="cython").validate()
+
+
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_float32_outputs_are_the_float64_outputs_rounded(kernel):
+    """The TorchRL env's core (``output_dtype`` float32) computes in float64 and rounds only
+    what it returns: every output equals the float64 core's cast to float32, bit for bit
+    (30 steps with falls, resets and command resamples)."""
+    cfg = LocomotionConfig(
+        num_envs=4, seed=1, command_resample_s=0.3, episode_length_s=0.5, task_kernel=kernel
+    )
+    c64, c32 = LocomotionCore(cfg), LocomotionCore(cfg, output_dtype=np.float32)
+    rng = np.random.default_rng(0)
+    for core in (c64, c32):
+        core.reset()
+    for t in range(30):
+        act = rng.normal(0.0, 1.5, (4, c64.nj))
+        o64, o32 = (_flatten(core.step(act)) for core in (c64, c32))
+        assert o64.keys() == o32.keys()
+        for k, v in o64.items():
+            if v.dtype.kind == "f":
+                assert o32[k].dtype == np.float32, k
+                np.testing.assert_array_equal(o32[k], v.astype(np.float32), err_msg=f"{k} @ {t}")
+            else:
+                np.testing.assert_array_equal(o32[k], v, err_msg=f"{k} @ {t}")
+        done = o64["terminated"] | o64["truncated"]
+        for core in (c64, c32):
+            core.reset(done)
+
+
+def test_output_dtype_other_than_float32_or_float64_is_a_clear_error():
+    with pytest.raises(ValueError, match="output_dtype"):
+        LocomotionCore(LocomotionConfig(num_envs=1), output_dtype=np.float16)

@@ -105,8 +105,8 @@ class CostTransform(Transform):
             except ValueError as err:
                 raise ValueError(f"cost of constraint {constraint.name!r}: {err}") from None
         cost = torch.stack(cols, dim=-1)
-        bad = ~torch.isfinite(cost)
-        if bad.any():
+        if not torch.isfinite(cost).all():
+            bad = ~torch.isfinite(cost)
             if self.nan_policy == "raise":
                 names = [n for n, b in zip(self.constraints.names, bad.flatten(0, -2).any(0)) if b]
                 raise ValueError(

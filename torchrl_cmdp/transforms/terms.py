@@ -58,6 +58,14 @@ def _available(td: TensorDictBase) -> str:
     return ", ".join(sorted(_key_str(k) for k in td.keys(True, True)))
 
 
+def _vector_norm(x: torch.Tensor, ord: float, dim: int = -1) -> torch.Tensor:
+    # the same number; on CPU torch's ord-1 vector_norm is ~10× slower than |x|.sum() on the
+    # small per-step signals (≈ 100 µs vs 9 µs for [256, 4, 2])
+    if ord == 1.0:
+        return x.abs().sum(dim)
+    return torch.linalg.vector_norm(x, ord=ord, dim=dim)
+
+
 def _as_tuple(key: NestedKey) -> NestedKey:
     return key if isinstance(key, str) else tuple(key)
 
@@ -106,7 +114,7 @@ class CostTerm:
                 f"{type(self).__name__}: produced shape {tuple(out.shape)}, expected the "
                 f"tensordict batch size {tuple(td.batch_size)}."
             )
-        return out.to(torch.float32)
+        return out if out.dtype is torch.float32 else out.to(torch.float32)
 
     def compute(self, td: TensorDictBase, batch_dims: int) -> torch.Tensor:
         raise NotImplementedError
@@ -182,8 +190,9 @@ class OutOfRangeFraction(_SingleKeyTerm):
 
     def compute(self, td, batch_dims):
         x = self.read(td, self.key)
-        low, high = self.low.to(x.device), self.high.to(x.device)
-        outside = (x < low) | (x > high)
+        if self.low.device != x.device:  # follow the data's device once, not every step
+            self.low, self.high = self.low.to(x.device), self.high.to(x.device)
+        outside = (x < self.low) | (x > self.high)
         if x.ndim == batch_dims:
             return outside.float()
         outside = outside.flatten(batch_dims)
@@ -283,7 +292,7 @@ class VectorNorm(_SingleKeyTerm):
         x = self.read(td, self.key).float()
         if x.ndim == batch_dims:
             return x.abs() * self.scale
-        return torch.linalg.vector_norm(x.flatten(batch_dims), ord=self.ord, dim=-1) * self.scale
+        return _vector_norm(x.flatten(batch_dims), self.ord) * self.scale
 
 
 class MaskedMean(CostTerm):
@@ -322,10 +331,7 @@ class MaskedMean(CostTerm):
                 f"MaskedMean: mask {_key_str(self.mask_key)} shape {tuple(mask.shape)} must be a "
                 f"leading part of {_key_str(self.key)} shape {tuple(x.shape)} with element dims."
             )
-        if x.ndim > mask.ndim:
-            mag = torch.linalg.vector_norm(x.flatten(mask.ndim), ord=self.ord, dim=-1)
-        else:
-            mag = x.abs()
+        mag = _vector_norm(x.flatten(mask.ndim), self.ord) if x.ndim > mask.ndim else x.abs()
         mag, m = mag.flatten(batch_dims), mask.flatten(batch_dims).float()
         return (mag * m).sum(-1) / m.sum(-1).clamp_min(1.0)
 
