@@ -259,7 +259,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=20, help="timed control steps per round")
     p.add_argument(
-        "--rounds", type=int, default=7, help="rounds (env, then raw replay) per configuration"
+        "--rounds", type=int, default=11, help="rounds (env, then raw replay) per configuration"
     )
     p.add_argument(
         "--threads", type=int, default=2, help="mujoco.rollout threads (and torch threads)"
