@@ -46,7 +46,9 @@ def main() -> None:
     constraints = None
     out = []
     fig, axes = subplots(1, 3, figsize=(16, 4))
-    for run in args.runs:
+    for k, run in enumerate(args.runs):
+        # tab10 repeats after 10 runs: the 11th and later get dashed lines
+        style = {"color": f"C{k % 10}", "ls": "-" if k < 10 else "--", "marker": "o"}
         rows, cfg, final = load(run)
         seed, name = cfg["config"]["seed"], run.name
         constraints = constraints or envs.paper_constraints(
@@ -68,11 +70,11 @@ def main() -> None:
                 entry[c.name] is not None and entry[c.name] <= c.limit for c in constraints
             ) and (entry["symmetry"] is None or entry["symmetry"] <= 0.1)
             out.append(entry)
-        axes[0].plot([m for m, _ in evals], [r["eval/tracking_error"] for _, r in evals], "o-",
+        axes[0].plot([m for m, _ in evals], [r["eval/tracking_error"] for _, r in evals], **style,
                      label=f"{name} (seed {seed}, {last['env_steps'] / last['wall_s']:.0f} steps/s)")  # fmt: skip
-        axes[1].plot([s / 1e6 for s in steps], [r["eval/tracking_error"] for _, r in evals], "o-",
+        axes[1].plot([s / 1e6 for s in steps], [r["eval/tracking_error"] for _, r in evals], **style,
                      label=name)  # fmt: skip
-        axes[2].plot([m for m, _ in evals], [r.get("eval/cost/gait_pattern") for _, r in evals], "o-",
+        axes[2].plot([m for m, _ in evals], [r.get("eval/cost/gait_pattern") for _, r in evals], **style,
                      label=f"gait, {name}")  # fmt: skip
     axes[0].plot(*zip(*ANCHOR), "s--", color="grey", label="plain PPO anchor (no constraints)")
     axes[0].axhline(GOAL, color="g", ls=":", label="goal 0.20")
