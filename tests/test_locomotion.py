@@ -223,8 +223,9 @@ def test_same_seed_same_rollout_different_seed_different_commands():
     )
 
 
-def test_nan_in_one_env_resets_that_env_only():
-    core = _core(num_envs=4)
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_nan_in_one_env_resets_that_env_only(kernel):
+    core = _core(num_envs=4, task_kernel=kernel)
     core.reset()
     for _ in range(3):
         core.step(np.zeros((4, core.nj)))
@@ -294,10 +295,31 @@ def test_gravity_in_body_matches_mujoco_rotation():
         np.testing.assert_allclose(g, R.reshape(3, 3).T @ np.array([0.0, 0.0, -1.0]), atol=1e-12)
 
 
-def test_mujoco_warning_reset_is_detected_and_contained():
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_blow_up_detection_flags_each_cause_alone(kernel):
+    """Each cause on its own env of a synthetic rollout output: a NaN in an early substep's
+    state, an inf sensor reading, a too-fast dof at the last substep, a clock that did not
+    advance, and a state that was bad before the step."""
+    core = _core(num_envs=6, task_kernel=kernel)
+    m, dec = core.model, core.cfg.decimation
+    states, sens = np.zeros((6, dec, core.nstate)), np.zeros((6, dec, m.nsensordata))
+    t_expected = np.full(6, 0.02)
+    states[:, -1, 0] = 0.02
+    states[1, 0, 3] = np.nan
+    sens[2, 1, 0] = np.inf
+    states[3, -1, 1 + m.nq + m.nv - 1] = 2 * core.cfg.max_joint_velocity  # the last dof
+    states[4, -1, 0] = 0.0
+    bad_before = np.array([False] * 5 + [True])
+    flagged = core._blowups(states, sens, t_expected, bad_before)
+    assert flagged.tolist() == [False, True, True, True, True, True]
+    assert not bad_before[:5].any()  # the caller's mask is not written
+
+
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_mujoco_warning_reset_is_detected_and_contained(kernel):
     # A finite but absurd velocity: MuJoCo's own check (bad QVEL/QACC warning) resets that data
     # inside rollout; the env sees the clock not advancing and resets env 1 alone.
-    core = _core(num_envs=3)
+    core = _core(num_envs=3, task_kernel=kernel)
     core.reset()
     core.step(np.zeros((3, core.nj)))
     core.state[1, 1 + core.model.nq + 6] = 1e12  # first joint velocity of env 1
