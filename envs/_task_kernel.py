@@ -249,10 +249,9 @@ class CompiledTaskStep:
         cfg = core.cfg
         ar = lambda sl: np.arange(sl.start, sl.stop)  # noqa: E731
         # addresses in a FULLPHYSICS state row: [time, qpos, qvel, ...]
-        self._qpos_idx = 1 + core._qpos_adr
-        self._qvel_idx = 1 + core.model.nq + core._qvel_adr
+        qpos_idx, qvel_idx = 1 + core._qpos_adr, 1 + core.model.nq + core._qvel_adr
         self._static = (
-            self._qpos_idx, self._qvel_idx, core._ctrl_low, core._ctrl_high, core.torque_limits,
+            qpos_idx, qvel_idx, core._ctrl_low, core._ctrl_high, core.torque_limits,
             ar(core._s_quat), ar(core._s_gyro), ar(core._s_linvel), ar(core._s_pos),
             core._s_fpos, core._s_fvel, core._s_touch, core._s_contact, core._contact_body_index,
             core.phase_offsets, core.q_nominal, np.asarray(core._history_steps(), dtype=np.int64),

@@ -310,6 +310,9 @@ class LocomotionCore:
             self._last_obs = self._observe()
         elif idx.size:
             fresh = self._observe(rows=idx)
+            # the last step's observation arrays were returned (and wrapped without a copy by the
+            # TorchRL env): write the reset rows into copies, never into what was handed out
+            self._last_obs = {k: v.copy() for k, v in self._last_obs.items()}
             for key, value in fresh.items():
                 self._last_obs[key][idx] = value
         return self._last_obs

@@ -7,6 +7,7 @@ import pytest
 import torch
 from absl.testing import absltest
 from dm_env import test_utils
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.envs.utils import check_env_specs
@@ -409,3 +410,16 @@ def test_observation_history_is_at_minus_20_40_60_ms(decimation, lag_steps):
     act = out["observation"][:, start + 6 * nj : start + 8 * nj].reshape(2, 2, nj)
     np.testing.assert_allclose(act[:, 0], actions[-1])
     np.testing.assert_allclose(act[:, 1], actions[-2])
+
+
+def test_partial_reset_leaves_the_previous_step_outputs_alone():
+    """The step's tensors share the core's float32 buffers; resetting env 0 afterwards must not
+    rewrite that step's ("next", "observation"/"privileged") rows (its bootstrap state)."""
+    env = LeggedLocomotion(num_envs=3, seed=0)
+    td = env.reset()
+    td["action"] = torch.zeros(3, env.core.nj)
+    td = env.step(td)
+    before = td["next"].select("observation", "privileged").clone()
+    env.reset(TensorDict({"_reset": torch.tensor([[True], [False], [False]])}, [3]))
+    for key in ("observation", "privileged"):
+        torch.testing.assert_close(td["next", key], before[key], rtol=0, atol=0)
