@@ -3,7 +3,9 @@
 For N ∈ {64, 256} (flat ground, Go1-class robot, random actions):
 
 * ``env``  — ``TransformedEnv(LeggedLocomotion, paper_cost_transform)``: random actions through
-  TorchRL, i.e. physics + observations + rewards + signals + the 10-constraint cost transform;
+  TorchRL, i.e. physics + observations + rewards + signals + the 10-constraint cost transform
+  (the compiled ``PaperCostTransform``; the ``costs = terms`` rows evaluate its generic terms one
+  by one instead);
 * ``raw``  — ``mujoco.rollout`` stepping the *same* compiled model (same contact sensors, same
   solver options, same threads, same decimation) from the very states and with the very PD
   targets the env produced in the timed run (recorded, then replayed): the simulator ceiling
@@ -65,17 +67,22 @@ def random_action(env, td, std: float):
 
 
 def time_env_and_replay(
-    cfg: LocomotionConfig, steps: int, rounds: int, action_std: float = 0.3
+    cfg: LocomotionConfig,
+    steps: int,
+    rounds: int,
+    action_std: float = 0.3,
+    fused_costs: bool = True,
 ) -> dict[str, float]:
     """Steps/s of the env and of raw ``mujoco.rollout`` replaying the env's exact physics inputs.
 
     The machine's speed drifts (shared cores), so each of ``rounds`` rounds times ``steps`` env
     steps and then, right away, the replay of the same inputs; the ratio is the median of the
     per-round ratios. A single-thread ``mj_step`` loop on part of the inputs is given for reference.
+    ``fused_costs=False`` evaluates the cost terms one by one instead of the compiled pass.
     """
     env = LeggedLocomotion(cfg)
     core = env.core
-    env = TransformedEnv(env, paper_cost_transform(env))
+    env = TransformedEnv(env, paper_cost_transform(env, fused=fused_costs))
     td = env.reset()
     for _ in range(3):  # warm-up
         _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
@@ -279,15 +286,17 @@ def main() -> None:
     # its own tile, the five types mixed, at the last stage, all randomisations on (issue 5)
     # task-kernel rows: the numpy reference of the task step instead of the compiled loop
     configs = (
-        [(n, s, 1, "flat", False, "numba") for s in SOLVERS for n in (64, 256)]
-        + [(n, default, 1, "flat", False, "numpy") for n in (64, 256)]
-        + [(n, default, 2, "flat", False, "numba") for n in (64, 256)]
-        + [(n, default, 1, "flat", True, "numba") for n in (64, 256)]
-        + [(n, default, 1, "mixed", True, "numba") for n in (64, 256)]
-        + [(n, default, 1, "mixed, 10 cm", True, "numba") for n in (64, 256)]
-        + [(n, PYRAMIDAL, 1, "mixed, 10 cm", True, "numba") for n in (64, 256)]
+        [(n, s, 1, "flat", False, "numba", True) for s in SOLVERS for n in (64, 256)]
+        + [(n, default, 1, "flat", False, "numba", False) for n in (64, 256)]
+        + [(n, default, 1, "flat", False, "numpy", True) for n in (64, 256)]
+        + [(n, default, 2, "flat", False, "numba", True) for n in (64, 256)]
+        + [(n, default, 1, "flat", True, "numba", True) for n in (64, 256)]
+        + [(n, default, 1, "mixed", True, "numba", True) for n in (64, 256)]
+        + [(n, default, 1, "mixed, 10 cm", True, "numba", True) for n in (64, 256)]
+        + [(n, PYRAMIDAL, 1, "mixed, 10 cm", True, "numba", True) for n in (64, 256)]
     )
-    for n, solver, torch_threads, terrain, dr, kernel in tqdm(configs, desc="configs"):
+    # cost rows: the compiled PaperCostTransform (default) or its generic terms one by one
+    for n, solver, torch_threads, terrain, dr, kernel, fused in tqdm(configs, desc="configs"):
         torch.set_num_threads(torch_threads)
         stage = 0 if terrain == "flat" else 9
         cfg = LocomotionConfig(
@@ -300,11 +309,12 @@ def main() -> None:
             randomization=DomainRandomization.paper() if dr else DomainRandomization(),
             task_kernel=kernel,
         )
-        res = time_env_and_replay(cfg, args.steps, args.rounds, args.action_std)
+        res = time_env_and_replay(cfg, args.steps, args.rounds, args.action_std, fused)
         label = "flat" if terrain == "flat" else f"{terrain}, stage 9"
         rows.append(
             {"terrain": label, "randomization": "all six" if dr else "off", "solver": solver,
-             "task_kernel": kernel, "N": n, "torch_threads": torch_threads, **res}
+             "task_kernel": kernel, "costs": "compiled" if fused else "terms", "N": n,
+             "torch_threads": torch_threads, **res}
         )  # fmt: skip
     # every row is compared with the flat row of the same N and solver (no randomisation)
     flat = {
@@ -314,14 +324,18 @@ def main() -> None:
         and r["torch_threads"] == 1
         and r["randomization"] == "off"
         and r["task_kernel"] == "numba"
+        and r["costs"] == "compiled"
     }
     for r in rows:
         r["env_vs_flat_same_N"] = r["env_steps_per_s"] / flat[(r["N"], r["solver"])]
+        # the simulator alone on this model vs the flat env: no env code can beat this ratio
+        r["raw_vs_flat_env"] = r["raw_rollout_steps_per_s"] / flat[(r["N"], r["solver"])]
     write_csv(rows, "env_throughput")
     fig, ax = subplots(figsize=(8, 4))
     labels = [
         f"{r['terrain'].split(',')[0]}{'+DR' if r['randomization'] != 'off' else ''}, "
         f"{r['solver'].split(',')[0]}{', numpy task' if r['task_kernel'] == 'numpy' else ''}"
+        f"{', cost terms' if r['costs'] == 'terms' else ''}"
         f"\nN={r['N']}, t={r['torch_threads']}"
         for r in rows
     ]
@@ -335,7 +349,8 @@ def main() -> None:
     ax.legend()
     save_plot(fig, "env_throughput")
     notes = "\n".join(
-        f"- N = {r['N']}, torch threads {r['torch_threads']}, task {r['task_kernel']}: "
+        f"- N = {r['N']}, torch threads {r['torch_threads']}, task {r['task_kernel']}, "
+        f"costs {r['costs']}: "
         f"env / raw = {r['env_over_raw']:.2f} "
         f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}; TorchRL + cost-transform floor "
         f"{r['torchrl_floor_ms_per_step']:.2f} ms/step, so at most {r['max_ratio_given_floor']:.2f} is reachable"
@@ -345,14 +360,19 @@ def main() -> None:
     notes += "\n" + "\n".join(
         f"- {r['terrain']}, randomisation {r['randomization']}, N = {r['N']}: "
         f"{r['env_vs_flat_same_N']:.2f}× the flat env's steps/s"
-        + (" (issue 5's goal for rough + all DR ≥ 0.6×)" if r["terrain"] != "flat" else "")
+        + (
+            f" (issue 5's goal for rough + all DR ≥ 0.6×; raw MuJoCo alone on this model: "
+            f"{r['raw_vs_flat_env']:.2f}×)"
+            if r["terrain"] != "flat"
+            else ""
+        )
         for r in rows
         if r["randomization"] != "off"
     )
     notes += "\n\nWhere a step's time goes (ms per control step, default solver, flat, no randomisation):\n\n"
     notes += markdown_table(
         [r for r in rows if r["solver"] == default and r["randomization"] == "off"],
-        ["N", "torch_threads", "task_kernel", "physics_ms", "task_ms", "to_tensordict_ms",
+        ["N", "torch_threads", "task_kernel", "costs", "physics_ms", "task_ms", "to_tensordict_ms",
          "cost_transform_ms", "torchrl_rest_ms"],
     )  # fmt: skip
     phys = physics_breakdown()

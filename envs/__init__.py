@@ -2,8 +2,8 @@
 
 * :class:`LeggedLocomotion` — the batched TorchRL env (``batch_size=[N]``) over
   :class:`~envs.core.LocomotionCore`, configured by :class:`LocomotionConfig`;
-* :func:`paper_constraints`, :func:`paper_cost_transform`, :func:`symmetry_constraint` — the
-  paper's 11 constraints;
+* :func:`paper_constraints`, :func:`paper_cost_transform` (a compiled
+  :class:`PaperCostTransform`), :func:`symmetry_constraint` — the paper's 11 constraints;
 * :func:`load` — a ``dm_env.Environment`` view (one env) over the same task code;
 * :mod:`envs.robots` — robot descriptions, built-in robots and external MJCF loading.
 """
@@ -11,6 +11,7 @@
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
 from envs.constraints import (
     ENV_CONSTRAINTS,
+    PaperCostTransform,
     mirror_functions,
     paper_constraints,
     paper_cost_terms,
@@ -32,6 +33,7 @@ __all__ = [
     "LocomotionConfig",
     "LocomotionCore",
     "LocomotionDMEnv",
+    "PaperCostTransform",
     "TASKS",
     "load",
     "mirror_functions",

@@ -33,6 +33,7 @@ __all__ = [
     "paper_constraints",
     "paper_cost_terms",
     "paper_cost_transform",
+    "PaperCostTransform",
     "mirror_functions",
     "symmetry_constraint",
 ]
@@ -112,11 +113,70 @@ def paper_cost_terms(core) -> list:
     ]
 
 
-def paper_cost_transform(env, **limit_overrides: float) -> CostTransform:
-    """``CostTransform`` with the 10 env-measured constraints for a :class:`LeggedLocomotion`."""
+#: the signals :func:`envs._cost_kernel.paper_costs` reads, in its argument order
+_FUSED_SIGNALS = ("joint_pos", "joint_vel", "joint_torque", "body_contact", "com_frame",
+                  "foot_contact", "desired_contact", "orthogonal_velocity", "foot_velocity_xy",
+                  "foot_clearance", "foot_height")  # fmt: skip
+_BOOL_SIGNALS = ("body_contact", "foot_contact", "desired_contact")
+
+
+class PaperCostTransform(CostTransform):
+    """The :class:`CostTransform` of :func:`paper_cost_terms`, evaluated in one compiled pass.
+
+    ``terms`` are the generic terms of :func:`paper_cost_terms` (they define the costs, and their
+    bounds are the kernel's); :meth:`compute_cost` runs :func:`envs._cost_kernel.paper_costs` on
+    the signals' buffers — one loop over envs instead of ~40 small torch operations per step. It
+    falls back to the terms themselves, with their errors and ``nan_policy``, whenever the fused
+    pass does not apply: ``fused=False``, numba missing, signals missing, of another dtype, on
+    another device or requiring grad, or any signal non-finite. ``tests/test_cost_kernel.py``
+    checks that both paths give the same costs.
+    """
+
+    def __init__(self, constraints: ConstraintSet, core, *, fused: bool = True) -> None:
+        from envs._cost_kernel import paper_costs
+
+        terms = paper_cost_terms(core)
+        super().__init__(constraints, terms)
+        self.fused = bool(fused) and paper_costs is not None
+        self._kernel = paper_costs
+        jp, jv, jt, _, com, _, ov = terms[:7]
+        self._bounds = tuple(b.numpy() for t in (jp, jv, jt, com) for b in (t.low, t.high)) + (
+            ov.scale,
+        )
+
+    def _fused_inputs(self, td: TensorDictBase) -> list[np.ndarray] | None:
+        sig = td.get("signals", None)
+        if sig is None:
+            return None
+        try:  # .numpy() refuses tensors on another device or requiring grad
+            arrays = [sig.get(k).numpy() for k in _FUSED_SIGNALS]
+        except (AttributeError, RuntimeError, TypeError):
+            return None
+        for k, a in zip(_FUSED_SIGNALS, arrays):
+            if a.dtype != (np.bool_ if k in _BOOL_SIGNALS else np.float32):
+                return None
+        return arrays
+
+    def compute_cost(self, next_tensordict: TensorDictBase) -> torch.Tensor:
+        arrays = self._fused_inputs(next_tensordict) if self.fused else None
+        if arrays is None:
+            return super().compute_cost(next_tensordict)
+        batch, K = next_tensordict.batch_size, len(self.terms)
+        if len(batch) != 1:  # the kernel takes one batch dim
+            arrays = [a.reshape(-1, *a.shape[len(batch) :]) for a in arrays]
+        arrays = [a if a.flags.c_contiguous else np.ascontiguousarray(a) for a in arrays]
+        out = np.empty((arrays[0].shape[0], K), dtype=np.float32)
+        if not self._kernel(*arrays, *self._bounds, out):
+            return super().compute_cost(next_tensordict)  # the terms' NaN policy
+        return torch.from_numpy(out).reshape(*batch, K)
+
+
+def paper_cost_transform(env, *, fused: bool = True, **limit_overrides: float) -> CostTransform:
+    """``CostTransform`` with the 10 env-measured constraints for a :class:`LeggedLocomotion`
+    (a :class:`PaperCostTransform`; ``fused=False`` evaluates the terms one by one)."""
     core = env.core if hasattr(env, "core") else env.base_env.core
     cs = paper_constraints(core.cfg.robot, **limit_overrides)
-    return CostTransform(cs, paper_cost_terms(core))
+    return PaperCostTransform(cs, core, fused=fused)
 
 
 # ---------------------------------------------------------------------- symmetry
