@@ -16,7 +16,9 @@ Rows are also given for the contact-solver settings considered for the default (
 with MuJoCo's default solver vs. elliptic cone with impratio 100 and 100 iterations), with all
 six domain randomisations on, and on rough ground (the five terrain types mixed at their last
 stage, all randomisations on: issue 5's rows, each compared with the flat row of its solver).
-Random actions are N(0, 0.3²) — the initial policy's distribution — unless ``--action-std 0``
+Random actions are N(0, 0.3²) — the initial policy's distribution — drawn before each timed
+loop (sampling them is a policy's cost, not the env's: ≈ 0.1 ms per step at N = 64 in-loop),
+unless ``--action-std 0``
 (uniform over the ±10 action box, which makes every robot thrash on the ground: on a height
 field that multiplies contacts far beyond anything training sees). The ratio ``env / raw`` is
 measured in one run.
@@ -57,12 +59,21 @@ SOLVERS = {
 }
 
 
-def random_action(env, td, std: float):
-    """Gaussian actions N(0, std²) (the initial policy's distribution), or — ``std = 0`` —
-    uniform over the action box (±10: every robot thrashes on the ground)."""
+def random_actions(env, steps: int, std: float) -> list[torch.Tensor]:
+    """``steps`` action batches, drawn before the timed loop (a policy's cost is not the env's;
+    the raw replay pays none either): Gaussian N(0, std²) (the initial policy's distribution),
+    or — ``std = 0`` — uniform over the action box (±10: every robot thrashes on the ground)."""
     if std <= 0:
-        return env.rand_action(td)
-    td["action"] = (torch.randn(env.action_spec.shape) * std).clamp(-10, 10)
+        return [env.action_spec.rand() for _ in range(steps)]
+    return [(torch.randn(env.action_spec.shape) * std).clamp(-10, 10) for _ in range(steps)]
+
+
+def run_steps(env, td, actions: list[torch.Tensor]):
+    """Steps ``env`` through ``actions`` as a collector does: step, then reset the envs that
+    are done. Returns the next root tensordict."""
+    for a in actions:
+        td["action"] = a
+        _, td = env.step_and_maybe_reset(td)
     return td
 
 
@@ -84,8 +95,7 @@ def time_env_and_replay(
     core = env.core
     env = TransformedEnv(env, paper_cost_transform(env, fused=fused_costs))
     td = env.reset()
-    for _ in range(3):  # warm-up
-        _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
+    td = run_steps(env, td, random_actions(env, 3, action_std))  # warm-up
     rollout_fn = core._rollout.rollout
     m = core.model
     out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
@@ -97,10 +107,10 @@ def time_env_and_replay(
 
     for _ in range(rounds):
         recorded.clear()
+        actions = random_actions(env, steps, action_std)
         core._rollout.rollout = recording
         t = time.perf_counter()
-        for _ in range(steps):  # as a collector does: step, then reset the envs that are done
-            _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
+        td = run_steps(env, td, actions)
         env_rate = cfg.num_envs * steps / (time.perf_counter() - t)
         core._rollout.rollout = rollout_fn
         t = time.perf_counter()
@@ -143,7 +153,7 @@ def _step_breakdown(env, steps: int, td, action_std: float) -> dict[str, float]:
     """Where one control step's time goes (ms), from timers around the layers of the stack:
     MuJoCo's rollout, the task step (``LocomotionCore.step`` around it; compiled or numpy), the numpy → TensorDict
     conversion (``LeggedLocomotion._step`` around that), the cost transform, and the rest
-    (TorchRL's ``step_and_maybe_reset`` machinery, partial resets, the random action)."""
+    (TorchRL's ``step_and_maybe_reset`` machinery, partial resets)."""
     base = env.base_env
     core, cost = base.core, env.transform
     acc: dict[str, float] = {}
@@ -166,10 +176,10 @@ def _step_breakdown(env, steps: int, td, action_std: float) -> dict[str, float]:
         (base, "_step", timed(base, "_step", "base")),
         (cost, "compute_cost", timed(cost, "compute_cost", "cost")),
     ]
+    actions = random_actions(env, steps, action_std)
     try:
         t = time.perf_counter()
-        for _ in range(steps):
-            _, td = env.step_and_maybe_reset(random_action(env, td, action_std))
+        td = run_steps(env, td, actions)
         total = time.perf_counter() - t
     finally:  # the floor measurement after this one needs the env unwrapped
         for obj, name, f in originals:
@@ -231,9 +241,9 @@ def physics_breakdown(steps: int = 800, num_envs: int = 8) -> list[dict]:
 
 
 def _torchrl_floor(env, steps: int, td) -> float:
-    """Steps/s of TorchRL's own machinery (TransformedEnv, partial resets, the cost transform,
-    ``rand_action``) with the env's physics *and* numpy task replaced by replays of outputs the
-    env produced: the per-step cost that no env implementation behind this stack can avoid."""
+    """Steps/s of TorchRL's own machinery (TransformedEnv, partial resets, the cost transform)
+    with the env's physics *and* task replaced by replays of outputs the env produced: the
+    per-step cost that no env implementation behind this stack can avoid."""
     base = env.base_env
     step_fn, reset_fn = base._step, base._reset
     steps_out, resets_out = [], []
@@ -248,15 +258,14 @@ def _torchrl_floor(env, steps: int, td) -> float:
         resets_out.append(out.clone())
         return out
 
+    actions = random_actions(env, steps, 0.3)
     base._step, base._reset = rec_step, rec_reset
-    for _ in range(steps):
-        _, td = env.step_and_maybe_reset(env.rand_action(td))
+    td = run_steps(env, td, actions)
     it_s, it_r = iter(steps_out), iter(resets_out)
     base._step = lambda t: next(it_s)
     base._reset = lambda t=None, **kw: next(it_r)
     t0 = time.perf_counter()
-    for _ in range(steps):
-        _, td = env.step_and_maybe_reset(env.rand_action(td))
+    td = run_steps(env, td, actions)
     rate = base.batch_size[0] * steps / (time.perf_counter() - t0)
     base._step, base._reset = step_fn, reset_fn
     return rate

@@ -116,26 +116,30 @@ class LeggedLocomotion(EnvBase):
     def _to_td(self, out: dict) -> TensorDict:
         """The step's TensorDict from :meth:`LocomotionCore.step`'s arrays, built in one go.
 
-        The core writes float32 (``output_dtype``), so torch only wraps the buffers: no casts and
-        no torch kernels (nor intra-op threads competing with rollout's) on the hot path.
+        The core writes float32 (``output_dtype``) in the specs' shapes, so torch only wraps the
+        buffers: no casts and no torch kernels (nor intra-op threads competing with rollout's) on
+        the hot path. Like TorchRL's own ``GymLikeEnv.step``, the TensorDicts are built without
+        per-leaf validation (``_new_unsafe``); ``test_step_output_matches_the_specs`` checks
+        every leaf's shape and dtype for both task kernels, through resets and blow-ups.
         """
-        N, shapes = self.core.N, self._signal_template
-        terminated = _wrap(out["terminated"]).reshape(N, 1)
-        truncated = _wrap(out["truncated"]).reshape(N, 1)
-        return TensorDict(
+        N = self.core.N
+        terminated = _wrap(out["terminated"]).view(N, 1)
+        truncated = _wrap(out["truncated"]).view(N, 1)
+        batch = self.batch_size
+        return _new_td(
             {
                 "observation": _wrap(out["observation"]),
                 "privileged": _wrap(out["privileged"]),
-                "reward": _wrap(out["reward"]).reshape(N, 1),
-                "signals": {
-                    k: _wrap(v).reshape(N, *shapes[k].shape[1:]) for k, v in out["signals"].items()
-                },
-                "reward_terms": {k: _wrap(v).reshape(N, 1) for k, v in out["reward_terms"].items()},
+                "reward": _wrap(out["reward"]).view(N, 1),
+                "signals": _new_td({k: _wrap(v) for k, v in out["signals"].items()}, batch),
+                "reward_terms": _new_td(
+                    {k: _wrap(v).view(N, 1) for k, v in out["reward_terms"].items()}, batch
+                ),
                 "terminated": terminated,
                 "truncated": truncated,
                 "done": terminated | truncated,
             },
-            [N],
+            batch,
         )
 
     # ------------------------------------------------------------------ EnvBase API
@@ -189,7 +193,12 @@ class LeggedLocomotion(EnvBase):
 
 def _wrap(x: np.ndarray) -> torch.Tensor:
     """A tensor over ``x``'s buffer (a copy only where ``x`` is not float32/bool and contiguous)."""
-    x = np.asarray(x)
+    if x.dtype.char in "f?" and x.flags.c_contiguous:
+        return torch.from_numpy(x)
     return torch.from_numpy(
         np.ascontiguousarray(x, dtype=np.bool_ if x.dtype == bool else np.float32)
     )
+
+
+# TorchRL's GymLikeEnv builds its step output the same way; the constructor where it is missing
+_new_td = getattr(TensorDict, "_new_unsafe", TensorDict)

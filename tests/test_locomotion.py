@@ -242,6 +242,38 @@ def test_nan_in_one_env_resets_that_env_only(kernel):
     assert not np.allclose(core.state[0], before[0])  # the others kept simulating
 
 
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+@pytest.mark.parametrize("n", [1, 5])
+def test_step_output_matches_the_specs(kernel, n):
+    """Every leaf of every step's output has its spec's shape and dtype (the env builds its
+    TensorDicts without per-leaf validation), through falls, time-limit resets and a blow-up."""
+    env = LeggedLocomotion(num_envs=n, task_kernel=kernel, episode_length_s=0.2, seed=1)
+    specs = {**dict(env.full_observation_spec.items(True, True)),
+             **dict(env.full_reward_spec.items(True, True)),
+             **dict(env.full_done_spec.items(True, True))}  # fmt: skip
+    raw, step_fn = [], env._step
+
+    def recording_step(t):
+        out = step_fn(t)
+        raw.append(out.clone())  # as the env wrote it, before TorchRL's in-place fix-ups
+        return out
+
+    env._step = recording_step
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    for i in range(25):
+        if i == 7:
+            env.core.state[n - 1, 1 + 5] = np.nan
+        td["action"] = 4 * torch.randn(n, env.core.nj, generator=gen)
+        _, td = env.step_and_maybe_reset(td)
+        nxt = raw[-1]
+        assert set(nxt.keys(True, True)) == set(specs), i
+        for key, spec in specs.items():
+            value = nxt[key]
+            assert (value.shape, value.dtype) == (spec.shape, spec.dtype), (i, key)
+    assert env.instability_count == 1
+
+
 def test_nan_never_reaches_the_torchrl_outputs():
     env = cost_env(num_envs=3)
     env.reset()
