@@ -25,7 +25,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     numba = None
     HAVE_NUMBA = False
 
-__all__ = ["HAVE_NUMBA", "CompiledTaskStep", "blowups", "task_step"]
+__all__ = ["HAVE_NUMBA", "CompiledTaskStep", "blowups", "prepare_step", "task_step"]
 
 
 def _task_step(
@@ -227,8 +227,35 @@ def _blowups(states, sens, t_expected, qvel_start, nv, max_qvel, instab):
         instab[n] = bad
 
 
+def _prepare_step(actions, clip, q_nominal, scale, ctrl, state, a, q_des, t_prev, bad_before):
+    """The control step's inputs in one pass (``LocomotionCore.step``'s numpy lines, for the
+    common case of no control latency and actuators in joint order): ``a`` = the clipped
+    actions with NaN → 0 (the nominal target), ``q_des = q_nominal + scale·a`` copied into
+    every substep of ``ctrl``, each env's clock ``t_prev`` and ``bad_before`` = a non-finite
+    entry in its state. Returns whether any state is bad."""
+    N, nj = a.shape
+    any_bad = False
+    for n in range(N):
+        for j in range(nj):
+            x = actions[n, j]
+            x = 0.0 if math.isnan(x) else min(max(x, -clip), clip)
+            a[n, j] = x
+            q_des[n, j] = q_nominal[j] + scale * x
+            for k in range(ctrl.shape[1]):
+                ctrl[n, k, j] = q_des[n, j]
+        t_prev[n] = state[n, 0]
+        bad = False
+        for i in range(state.shape[1]):
+            if not math.isfinite(state[n, i]):
+                bad = True
+        bad_before[n] = bad
+        any_bad = any_bad or bad
+    return any_bad
+
+
 task_step = numba.njit(cache=True, nogil=True)(_task_step) if HAVE_NUMBA else None
 blowups = numba.njit(cache=True, nogil=True)(_blowups) if HAVE_NUMBA else None
+prepare_step = numba.njit(cache=True, nogil=True)(_prepare_step) if HAVE_NUMBA else None
 
 
 class CompiledTaskStep:

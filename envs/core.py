@@ -375,36 +375,59 @@ class LocomotionCore:
         return out
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: np.ndarray) -> dict[str, np.ndarray]:
-        cfg, N = self.cfg, self.N
-        a = np.clip(
-            np.asarray(actions, dtype=np.float64).reshape(N, self.nj),
-            -cfg.action_clip,
-            cfg.action_clip,
-        )
-        if np.isnan(a).any():  # a NaN action holds the nominal target (nan_to_num is slow)
-            a = np.nan_to_num(a)
-        q_des = self.q_nominal + cfg.action_scale * a
-        # Control latency: env i applies the target chosen randomization.latency[i] steps ago.
-        if self.target_queue.shape[1] > 1:
-            self.target_queue = np.roll(self.target_queue, 1, axis=1)
-            self.target_queue[:, 0] = q_des
-            applied = self.target_queue[np.arange(N), self.randomization.latency]
-        else:
+    def _prepare_controls(self, actions: np.ndarray):
+        """``(a, q_des, applied, t_prev, bad_before, any_bad)``: the clipped actions (NaN → the
+        nominal target), PD targets, the targets applied now (control latency), written into
+        every substep of the rollout's control buffer, each env's clock and its state check."""
+        cfg, N, ctrl = self.cfg, self.N, self._ctrl
+        if (
+            self._compiled_task_step is not None
+            and self._act_identity
+            and (self.target_queue.shape[1] == 1)
+        ):  # the common case in one compiled pass (the numpy lines below are its reference)
+            acts = np.asarray(actions).reshape(N, self.nj)
+            if acts.dtype.char not in "fd":
+                acts = acts.astype(np.float64)
+            a, q_des = np.empty((N, self.nj)), np.empty((N, self.nj))
+            t_prev, bad_before = np.empty(N), np.empty(N, dtype=bool)
+            any_bad = _task_kernel.prepare_step(acts, cfg.action_clip, self.q_nominal,
+                                                cfg.action_scale, ctrl, self.state, a, q_des,
+                                                t_prev, bad_before)  # fmt: skip
             applied = q_des
-        ctrl = self._ctrl
-        if self._act_identity:
-            ctrl[:] = applied[:, None, :]
         else:
-            ctrl[:, :, self._act_order] = applied[:, None, :]
-        t_prev = self.state[:, 0].copy()
-        bad_before = ~np.isfinite(self.state.sum(1))  # a sum is non-finite iff an entry is
-        if bad_before.any():
+            a = np.clip(
+                np.asarray(actions, dtype=np.float64).reshape(N, self.nj),
+                -cfg.action_clip,
+                cfg.action_clip,
+            )
+            if np.isnan(a).any():  # a NaN action holds the nominal target (nan_to_num is slow)
+                a = np.nan_to_num(a)
+            q_des = self.q_nominal + cfg.action_scale * a
+            # Control latency: env i applies the target chosen randomization.latency[i] steps ago.
+            if self.target_queue.shape[1] > 1:
+                self.target_queue = np.roll(self.target_queue, 1, axis=1)
+                self.target_queue[:, 0] = q_des
+                applied = self.target_queue[np.arange(N), self.randomization.latency]
+            else:
+                applied = q_des
+            if self._act_identity:
+                ctrl[:] = applied[:, None, :]
+            else:
+                ctrl[:, :, self._act_order] = applied[:, None, :]
+            t_prev = self.state[:, 0].copy()
+            bad_before = ~np.isfinite(self.state.sum(1))  # a sum is non-finite iff an entry is
+            any_bad = bad_before.any()
+        return a, q_des, applied, t_prev, bad_before, any_bad
+
+    def step(self, actions: np.ndarray) -> dict[str, np.ndarray]:
+        cfg = self.cfg
+        a, q_des, applied, t_prev, bad_before, any_bad = self._prepare_controls(actions)
+        if any_bad:
             self.state[bad_before] = self._home_state  # never feed NaN to the simulator
         # the PD law of substep 0 acts on this state; self.state is rebound (not written) below,
         # so this array stays as it is
         start_state = self.state
-        states, sens = self._physics(self.state, ctrl)
+        states, sens = self._physics(self.state, self._ctrl)
         new_state = states[:, -1]
         instab = self._blowups(states, sens, t_prev + cfg.decimation * cfg.sim_dt, bad_before)
         if instab.any():

@@ -45,6 +45,10 @@ def test_compiled_step_equals_numpy_reference(overrides):
         core.reset()
     for t in range(60):
         act = rng.normal(0.0, 1.5, (6, ref.nj))  # large: joints hit limits, bodies touch down
+        if t % 5 == 2:  # a NaN holds the nominal target; ±inf and beyond the box are clipped
+            act[0, 1], act[1, 2], act[2, 3], act[3, 0] = np.nan, np.inf, -1e3, 50.0
+        if t % 2:  # the TorchRL env passes float32 actions
+            act = act.astype(np.float32)
         outs = [_flatten(core.step(act)) for core in (ref, fast)]
         assert outs[0].keys() == outs[1].keys()
         for k in outs[0]:
