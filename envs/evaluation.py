@@ -8,7 +8,8 @@ mean action (torchrl's ``ExplorationType.DETERMINISTIC``) and returns per-step a
 * ``cost/<name>`` — each constraint's per-step cost, in the unit of its limit ``D``;
 * ``reward/<term>`` — the reward terms; ``torque_sq`` = E‖τ‖² (N²m²) and ``smoothness`` =
   E[‖Δq_des‖² + ‖Δ²q_des‖²] (rad²), recovered from the rewards through their coefficients;
-* ``traversability`` — :func:`traversability`; ``falls`` — terminations per env-minute.
+* ``traversability`` — :func:`traversability`; ``falls`` — terminations per env-minute;
+* ``terrain_mean_stage`` — on generated terrain, the mean stage of the tiles the envs started on.
 
 Example:
     >>> import envs, torch
@@ -101,6 +102,7 @@ def evaluate_policy(
     limits: dict[str, float] | None = None,
     symmetry=None,
     env_transforms=(),
+    terrain_curriculum_state: dict | None = None,
 ) -> dict[str, float]:
     """Runs ``policy`` deterministically and returns the metrics of :func:`summarize_rollout`.
 
@@ -113,6 +115,10 @@ def evaluate_policy(
         symmetry: a :class:`~torchrl_cmdp.objectives.SymmetryConstraint` to measure
             ``cost/symmetry`` on the visited states.
         env_transforms: extra transforms (e.g. a student's ``InitTracker`` and hidden-state primer).
+        terrain_curriculum_state: a training env's ``TerrainCurriculum.state_dict()``: the tiles
+            are drawn from its caps (uniform in ``[0, cap]`` per type, as training's next
+            episodes), held fixed during the evaluation. Without it a curriculum env starts
+            at stage 0 (flat tiles).
     """
     if seconds <= 0 or num_envs < 1:
         raise ValueError(
@@ -120,19 +126,33 @@ def evaluate_policy(
         )
     cfg = replace(config, num_envs=num_envs, seed=seed)
     base = LeggedLocomotion(cfg)
+    curriculum = base.core.curriculum
+    if terrain_curriculum_state is not None:
+        if curriculum is None:
+            raise ValueError(
+                "evaluate_policy: 'terrain_curriculum_state' needs a config with generated "
+                f"terrain and terrain_curriculum='curriculum', got terrain={cfg.terrain!r}, "
+                f"terrain_curriculum={cfg.terrain_curriculum!r}."
+            )
+        curriculum.load_state_dict(terrain_curriculum_state)
+        curriculum.frozen = True  # the evaluation's episodes do not move the caps
     env = TransformedEnv(base, paper_cost_transform(base, **(limits or {})))
     for t in env_transforms:
         env.append_transform(t)
     names = paper_constraints(cfg.robot, **(limits or {})).names
     steps = max(1, int(round(seconds / cfg.policy_dt)))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        ro = env.rollout(steps, policy, break_when_any_done=False)
+        td = env.reset()  # draws the first tiles (from the caps, on a curriculum)
+        stages = None if base.core.tiles is None else base.core.tiles.tile_stage.copy()
+        ro = env.rollout(steps, policy, break_when_any_done=False, auto_reset=False, tensordict=td)
         out = summarize_rollout(ro, env, names, cfg.policy_dt)
         if symmetry is not None:
             flat = ro.reshape(-1)
             idx = torch.from_numpy(np.random.default_rng(0).permutation(flat.numel())[:8192])
             out["cost/symmetry"] = float(symmetry.cost(policy, flat[idx]))
     out["instabilities"] = float(base.instability_count)
+    if stages is not None:
+        out["terrain_mean_stage"] = float(stages.mean())
     env.close()
     return out
 

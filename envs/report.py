@@ -282,6 +282,13 @@ def write_report(
         f"| torque E‖τ‖² (N²m²) | {final['torque_sq']:.2f} |",
         f"| smoothness E[‖Δq_des‖² + ‖Δ²q_des‖²] (rad²) | {final['smoothness']:.5f} |",
         f"| traversability (progress along the command, 0..1) | {final['traversability']:.3f} |",
+        *(
+            [
+                f"| terrain: mean stage of the evaluation's tiles | {final['terrain_mean_stage']:.2f} |"
+            ]
+            if "terrain_mean_stage" in final
+            else []
+        ),
         f"| falls per env-minute | {final['falls_per_env_minute']:.3f} |",
         f"| simulation blow-ups (reset) | {int(final.get('instabilities', 0))} |",
         "",

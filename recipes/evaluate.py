@@ -32,7 +32,8 @@ from torchrl_cmdp.runs import MetricsLog, RunFolder, load_config  # noqa: E402
 
 
 def load_run(run_dir: Path):
-    """``(kind, teacher_config, actor, run_config)`` of a run folder (kind: teacher | student)."""
+    """``(kind, teacher_config, actor, run_config, reached)`` of a run folder (kind: teacher |
+    student; ``reached``: a teacher's terrain-curriculum state at its checkpoint, else ``None``)."""
     saved = json.loads((run_dir / "config.json").read_text())["config"]
     if "teacher_run" in saved:
         scfg = load_config(StudentConfig, run_dir)
@@ -42,13 +43,13 @@ def load_run(run_dir: Path):
         actor.load_state_dict(
             load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["student"])["student"]
         )
-        return "student", tcfg, actor.eval(), scfg
+        return "student", tcfg, actor.eval(), scfg, None
     tcfg = load_config(TeacherConfig, run_dir)
     actor, _, _ = make_agent(tcfg, make_env(tcfg, 1, 0).base_env.core)
-    actor.load_state_dict(
-        load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])["actor"]
-    )
-    return "teacher", tcfg, actor.eval(), tcfg
+    ck = load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])
+    actor.load_state_dict(ck["actor"])
+    tiles = (ck.get("env") or {}).get("tiles") or {}
+    return "teacher", tcfg, actor.eval(), tcfg, tiles.get("curriculum")
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> Path:
     )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    kind, tcfg, actor, rcfg = load_run(args.run_dir)
+    kind, tcfg, actor, rcfg, reached = load_run(args.run_dir)
     base_cfg = make_env(tcfg, 1, 0).base_env.config
     seed = tcfg.seed + 1000 if args.seed is None else args.seed
     symmetry = None
@@ -80,7 +81,8 @@ def main(argv: list[str] | None = None) -> Path:
     if kind == "student":
         extra = (InitTracker(), actor.make_tensordict_primer())
     result = evaluate_policy(actor, base_cfg, num_envs=args.num_envs, seconds=args.seconds, seed=seed,
-                             limits=tcfg.limits, symmetry=symmetry, env_transforms=extra)  # fmt: skip
+                             limits=tcfg.limits, symmetry=symmetry, env_transforms=extra,
+                             terrain_curriculum_state=reached)  # fmt: skip
     out = RunFolder(args.run_dir / "evaluation")
     out.name = args.run_dir.name
     out.plots.mkdir(parents=True, exist_ok=True)

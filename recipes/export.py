@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> dict[str, Path]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
     args = p.parse_args(argv)
-    kind, tcfg, actor, _ = load_run(args.run_dir)
+    kind, tcfg, actor, *_ = load_run(args.run_dir)
     core = make_env(tcfg, 1, 0).base_env.core
     policy = TeacherPolicy(actor) if kind == "teacher" else StudentPolicy(actor)
     paths = export_policy(

@@ -473,8 +473,11 @@ def main(argv: list[str] | None = None) -> Path:
 
     def evaluate(num_envs: int = cfg.eval_envs) -> dict[str, float]:
         torch.set_num_threads(1)
+        # on a curriculum: the terrain its caps have reached, not a fresh curriculum's flat tiles
+        reached = base.core.curriculum.state_dict() if base.core.curriculum is not None else None
         return evaluate_policy(actor, base.config, num_envs=num_envs, seconds=cfg.eval_seconds,
-                               seed=cfg.seed + 1000, limits=cfg.limits, symmetry=symmetry)  # fmt: skip
+                               seed=cfg.seed + 1000, limits=cfg.limits, symmetry=symmetry,
+                               terrain_curriculum_state=reached)  # fmt: skip
 
     budget = Budget(cfg.budget_minutes, cfg.budget_steps)
     bar = budget.progress_bar(elapsed, steps)

@@ -58,3 +58,23 @@ def test_command_response_holds_each_command_and_measures_a_standing_policy():
     assert got == pytest.approx([1, 0, 0, -0.5, 0, 0.8], abs=1e-6)  # held, never resampled
     for r in rows:  # a standing robot follows none of them
         assert abs(r["v_x"]) < 0.15 and abs(r["v_y"]) < 0.15 and abs(r["w_z"]) < 0.3
+
+
+def test_evaluation_on_a_curriculum_draws_its_tiles_from_the_reached_caps():
+    cfg = envs.LocomotionConfig(num_envs=2, terrain="mixed", terrain_curriculum="curriculum")
+    base = envs.LeggedLocomotion(cfg)
+    actor = TeacherActor(base.core.obs_dim, base.core.priv_dim, base.core.nj)
+    fresh = evaluate_policy(actor, base.config, num_envs=8, seconds=0.1)
+    assert fresh["terrain_mean_stage"] == 0  # a fresh curriculum starts flat
+    cur = base.core.curriculum
+    cur.caps[:] = [0, 0, 3, 3, 3]
+    state = cur.state_dict()
+    m = evaluate_policy(
+        actor, base.config, num_envs=40, seconds=0.1, terrain_curriculum_state=state
+    )
+    # uniform in [0, cap] per type: mean (0 + 0 + 1.5 · 3) / 5 = 0.9 in expectation
+    assert 0.3 < m["terrain_mean_stage"] < 1.5
+    assert cur.caps.tolist() == [0, 0, 3, 3, 3]  # the training curriculum is untouched
+    flat = envs.LocomotionConfig(num_envs=2)
+    with pytest.raises(ValueError, match="terrain_curriculum_state"):
+        evaluate_policy(actor, flat, num_envs=2, seconds=0.1, terrain_curriculum_state=state)
