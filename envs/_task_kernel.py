@@ -333,7 +333,8 @@ class CompiledTaskStep:
             tracking_error, terminated, truncated, joint_pos, joint_vel, orthogonal_velocity,
             base_lin_vel, base_ang_vel, foot_clearance, command_out,
         )  # fmt: skip
-        core._track_traversability(command[:, :2], s[:, core._s_linvel][:, :2])
+        if core.curriculum is not None:  # (its arguments are copies: build them only then)
+            core._track_traversability(command[:, :2], s[:, core._s_linvel][:, :2])
         idx = core._resample_due_commands()
         if idx.size:
             obs[idx, :3] = core.command[idx]  # o_t carries the new command (the kernel: the old)

@@ -430,19 +430,22 @@ class LocomotionCore:
         states, sens = self._physics(self.state, self._ctrl)
         new_state = states[:, -1]
         instab = self._blowups(states, sens, t_prev + cfg.decimation * cfg.sim_dt, bad_before)
-        if instab.any():
+        blown = bool(instab.any())  # rare: the fix-ups below run only then
+        if blown:
             states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
             sens = np.nan_to_num(sens, nan=0.0, posinf=0.0, neginf=0.0)
         self.state = new_state.copy()  # the rollout buffer is reused next step
-        self.state[instab] = self._home_state
+        if blown:
+            self.state[instab] = self._home_state
         self.sensordata = sens[:, -1].copy()
 
         out = self._task_step(q_des, a, start_state, states, sens, applied)
         out["instability"] = instab
-        out["terminated"] = out["terminated"] & ~instab
-        out["truncated"] = out["truncated"] | instab
-        self.instability_count += int(instab.sum())
-        if instab.any() and self._last_step is not None:
+        if blown:
+            out["terminated"] = out["terminated"] & ~instab
+            out["truncated"] = out["truncated"] | instab
+            self.instability_count += int(instab.sum())
+        if blown and self._last_step is not None:
             # A blown-up transition measures nothing: it repeats the env's previous reward and
             # signals (no bonus, no made-up violation), is truncated, and the env restarts.
             prev = self._last_step
@@ -453,7 +456,7 @@ class LocomotionCore:
                 k: np.where(_bcast(instab, v), prev["signals"][k], v).astype(v.dtype)
                 for k, v in out["signals"].items()
             }
-        elif instab.any():  # no previous step: neutral zeros
+        elif blown:  # no previous step: neutral zeros
             out["reward"] = np.where(instab, 0.0, out["reward"])
             for k, v in out["reward_terms"].items():
                 out["reward_terms"][k] = np.where(instab, 0.0, v)
@@ -462,7 +465,7 @@ class LocomotionCore:
             "reward_terms": dict(out["reward_terms"]),
             "signals": dict(out["signals"]),
         }
-        if instab.any():
+        if blown:
             fresh = self.reset(instab)
             for key in ("observation", "privileged"):
                 out[key][instab] = fresh[key][instab]
