@@ -113,10 +113,11 @@ def paper_cost_terms(core) -> list:
     ]
 
 
-#: the signals :func:`envs._cost_kernel.paper_costs` reads, in its argument order
-_FUSED_SIGNALS = ("joint_pos", "joint_vel", "joint_torque", "body_contact", "com_frame",
-                  "foot_contact", "desired_contact", "orthogonal_velocity", "foot_velocity_xy",
-                  "foot_clearance", "foot_height")  # fmt: skip
+#: the signals :func:`envs._cost_kernel.paper_costs` takes, in its argument order (the terms'
+#: keys must be these: checked when the transform is built)
+_KERNEL_SIGNALS = ("joint_pos", "joint_vel", "joint_torque", "body_contact", "com_frame",
+                   "foot_contact", "desired_contact", "orthogonal_velocity", "foot_velocity_xy",
+                   "foot_clearance", "foot_height")  # fmt: skip
 _BOOL_SIGNALS = ("body_contact", "foot_contact", "desired_contact")
 
 
@@ -139,22 +140,27 @@ class PaperCostTransform(CostTransform):
         super().__init__(constraints, terms)
         self.fused = bool(fused) and paper_costs is not None
         self._kernel = paper_costs
+        if [k[-1] for k in self.in_keys] != list(_KERNEL_SIGNALS):
+            raise RuntimeError(
+                f"PaperCostTransform: the terms read {self.in_keys}, the compiled pass takes "
+                f"{_KERNEL_SIGNALS}; update envs._cost_kernel with paper_cost_terms."
+            )
+        # the dtype each buffer must have for the kernel (else: the terms, with their errors)
+        self._dtypes = [
+            np.dtype(bool if k in _BOOL_SIGNALS else np.float32) for k in _KERNEL_SIGNALS
+        ]
         jp, jv, jt, _, com, _, ov = terms[:7]
         self._bounds = tuple(b.numpy() for t in (jp, jv, jt, com) for b in (t.low, t.high)) + (
             ov.scale,
         )
 
     def _fused_inputs(self, td: TensorDictBase) -> list[np.ndarray] | None:
-        sig = td.get("signals", None)
-        if sig is None:
-            return None
         try:  # .numpy() refuses tensors on another device or requiring grad
-            arrays = [sig.get(k).numpy() for k in _FUSED_SIGNALS]
-        except (AttributeError, RuntimeError, TypeError):
+            arrays = [td.get(k).numpy() for k in self.in_keys]
+        except (AttributeError, KeyError, RuntimeError, TypeError):
+            return None  # (a missing key: the terms raise the error that names it)
+        if any(a.dtype != d for a, d in zip(arrays, self._dtypes)):
             return None
-        for k, a in zip(_FUSED_SIGNALS, arrays):
-            if a.dtype != (np.bool_ if k in _BOOL_SIGNALS else np.float32):
-                return None
         return arrays
 
     def compute_cost(self, next_tensordict: TensorDictBase) -> torch.Tensor:
