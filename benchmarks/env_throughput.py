@@ -10,7 +10,13 @@ For N ∈ {64, 256} (flat ground, Go1-class robot, random actions):
   solver options, same threads, same decimation) from the very states and with the very PD
   targets the env produced in the timed run (recorded, then replayed): the simulator ceiling
   for identical physics work;
-* ``raw mj_step`` — the same inputs through a single-thread ``mj_step`` loop, for reference.
+* ``raw mj_step`` — the same inputs through a single-thread ``mj_step`` loop, for reference;
+* ``zero-work env`` — the ceiling the TorchRL stack leaves: an env whose ``_step`` is only the
+  env's own ``mujoco.rollout`` call followed by the output the env produced (recorded), stepped
+  through the same ``TransformedEnv`` + cost transform + partial resets, each round versus the
+  raw replay of those calls (``zero_work_env_over_raw``). Python after a rollout runs slower
+  than back to back (the simulation has just filled both cores' caches), so this is below what
+  the stack's back-to-back cost (``torchrl_floor_ms_per_step``) suggests.
 
 Rows are also given for the contact-solver settings considered for the default (pyramidal cone
 with MuJoCo's default solver vs. elliptic cone with impratio 100 and 100 iterations), with all
@@ -122,7 +128,7 @@ def time_env_and_replay(
         raw_rates.append(raw_rate)
         ratios.append(env_rate / raw_rate)
     breakdown = _step_breakdown(env, steps, td, action_std)
-    floor_rate = _torchrl_floor(env, steps, td)
+    zero_work = _zero_work_env(env, steps, rounds, td, action_std)
     data = mujoco.MjData(m)
     sub = recorded[: max(2, steps // 6)]
     t = time.perf_counter()
@@ -143,9 +149,7 @@ def time_env_and_replay(
         "ratio_min": min(ratios),
         "ratio_max": max(ratios),
         **breakdown,
-        "torchrl_floor_ms_per_step": 1e3 * cfg.num_envs / floor_rate,
-        # the best env / raw any env behind EnvBase + CostTransform could reach here
-        "max_ratio_given_floor": (1 / med(raw_rates)) / (1 / med(raw_rates) + 1 / floor_rate),
+        **zero_work,
     }
 
 
@@ -240,13 +244,13 @@ def physics_breakdown(steps: int = 800, num_envs: int = 8) -> list[dict]:
     return rows
 
 
-def _torchrl_floor(env, steps: int, td) -> float:
-    """Steps/s of TorchRL's own machinery (TransformedEnv, partial resets, the cost transform)
-    with the env's physics *and* task replaced by replays of outputs the env produced: the
-    per-step cost that no env implementation behind this stack can avoid."""
+def _record_stack_io(env, td, actions) -> tuple[list, list, list]:
+    """Steps ``env`` through ``actions`` once, recording what the base env's ``_step`` and
+    ``_reset`` returned and the inputs of each step's ``mujoco.rollout`` call."""
     base = env.base_env
-    step_fn, reset_fn = base._step, base._reset
-    steps_out, resets_out = [], []
+    core = base.core
+    step_fn, reset_fn, rollout_fn = base._step, base._reset, core._rollout.rollout
+    steps_out, resets_out, physics_in = [], [], []
 
     def rec_step(t):
         out = step_fn(t)
@@ -258,17 +262,79 @@ def _torchrl_floor(env, steps: int, td) -> float:
         resets_out.append(out.clone())
         return out
 
-    actions = random_actions(env, steps, 0.3)
-    base._step, base._reset = rec_step, rec_reset
-    td = run_steps(env, td, actions)
-    it_s, it_r = iter(steps_out), iter(resets_out)
-    base._step = lambda t: next(it_s)
-    base._reset = lambda t=None, **kw: next(it_r)
-    t0 = time.perf_counter()
-    td = run_steps(env, td, actions)
-    rate = base.batch_size[0] * steps / (time.perf_counter() - t0)
-    base._step, base._reset = step_fn, reset_fn
-    return rate
+    def rec_rollout(model, datas, initial_state, ctrl, **kw):
+        physics_in.append((initial_state.copy(), ctrl.copy()))
+        return rollout_fn(model, datas, initial_state, ctrl, **kw)
+
+    base._step, base._reset, core._rollout.rollout = rec_step, rec_reset, rec_rollout
+    try:
+        run_steps(env, td, actions)
+    finally:
+        base._step, base._reset, core._rollout.rollout = step_fn, reset_fn, rollout_fn
+    return steps_out, resets_out, physics_in
+
+
+def _replay_through_stack(env, td, actions, recorded, physics: bool) -> float:
+    """Seconds to step ``env``'s TorchRL stack (``TransformedEnv``, ``EnvBase.step``, partial
+    resets, the cost transform) through ``actions`` with the base env's work replaced by the
+    ``recorded`` outputs — after the same ``mujoco.rollout`` call as the env made, if
+    ``physics``. The stack sees the very TensorDicts the env produced, so it takes the same
+    branches (the same partial resets)."""
+    base = env.base_env
+    core = base.core
+    steps_out, resets_out, physics_in = recorded
+    it_s = iter([o.clone() for o in steps_out])  # (the stack writes into them)
+    it_r, it_p = iter([o.clone() for o in resets_out]), iter(physics_in)
+    out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
+    step_fn, reset_fn = base._step, base._reset
+
+    def zero_work_step(t):
+        if physics:
+            state, ctrl = next(it_p)
+            core._rollout.rollout(core._models, core._datas, state, ctrl, skip_checks=True,
+                                  nstep=core.cfg.decimation, state=out_state, sensordata=out_sens)  # fmt: skip
+        return next(it_s)
+
+    base._step, base._reset = zero_work_step, lambda t=None, **kw: next(it_r)
+    try:
+        t0 = time.perf_counter()
+        run_steps(env, td.clone(), actions)
+        return time.perf_counter() - t0
+    finally:
+        base._step, base._reset = step_fn, reset_fn
+
+
+def _zero_work_env(env, steps: int, rounds: int, td, action_std: float) -> dict[str, float]:
+    """What the TorchRL stack leaves of the raw ceiling for an env whose own work is free.
+
+    * ``torchrl_floor_ms_per_step``: the stack alone (no physics either), back to back, caches
+      warm;
+    * ``zero_work_env_over_raw``: per round, an env whose ``_step`` is *only* the env's own
+      ``mujoco.rollout`` call (then the recorded output) through the same stack, versus the
+      raw replay of those calls right after — the median of the per-round ratios. No env
+      behind this stack, on this machine, can beat it: Python code after a rollout runs slower
+      than back to back, since the simulation has just filled both cores' caches.
+    """
+    actions = random_actions(env, steps, action_std)
+    td = td.exclude("next")  # the same start for the recording and every replay
+    recorded = _record_stack_io(env, td.clone(), actions)
+    core = env.base_env.core
+    floor_s = _replay_through_stack(env, td, actions, recorded, physics=False)
+    out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
+    ratios = []
+    for _ in range(rounds):
+        stack_s = _replay_through_stack(env, td, actions, recorded, physics=True)
+        t = time.perf_counter()
+        for state, ctrl in recorded[2]:
+            core._rollout.rollout(core._models, core._datas, state, ctrl, skip_checks=True,
+                                  nstep=core.cfg.decimation, state=out_state, sensordata=out_sens)  # fmt: skip
+        ratios.append((time.perf_counter() - t) / stack_s)
+    return {
+        "torchrl_floor_ms_per_step": 1e3 * floor_s / steps,
+        "zero_work_env_over_raw": statistics.median(ratios),
+        "zero_work_ratio_min": min(ratios),
+        "zero_work_ratio_max": max(ratios),
+    }
 
 
 def main() -> None:
@@ -361,8 +427,10 @@ def main() -> None:
         f"- N = {r['N']}, torch threads {r['torch_threads']}, task {r['task_kernel']}, "
         f"costs {r['costs']}: "
         f"env / raw = {r['env_over_raw']:.2f} "
-        f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}; TorchRL + cost-transform floor "
-        f"{r['torchrl_floor_ms_per_step']:.2f} ms/step, so at most {r['max_ratio_given_floor']:.2f} is reachable"
+        f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}; an env doing no work but its "
+        f"rollout call, behind the same TorchRL stack: {r['zero_work_env_over_raw']:.2f} "
+        f"({r['zero_work_ratio_min']:.2f}–{r['zero_work_ratio_max']:.2f}); the stack alone, "
+        f"back to back: {r['torchrl_floor_ms_per_step']:.2f} ms/step"
         for r in rows
         if r["solver"] == default and r["terrain"] == "flat" and r["randomization"] == "off"
     )
