@@ -16,7 +16,8 @@ For N ∈ {64, 256} (flat ground, Go1-class robot, random actions):
   through the same ``TransformedEnv`` + cost transform + partial resets, each round versus the
   raw replay of those calls (``zero_work_env_over_raw``). Python after a rollout runs slower
   than back to back (the simulation has just filled both cores' caches), so this is below what
-  the stack's back-to-back cost (``torchrl_floor_ms_per_step``) suggests.
+  the stack's back-to-back cost (``torchrl_floor_ms_per_step``) suggests. ``bare_env_*``: the
+  same for the bare env (``EnvBase.step`` alone, no ``TransformedEnv`` or cost transform).
 
 Rows are also given for the contact-solver settings considered for the default (pyramidal cone
 with MuJoCo's default solver vs. elliptic cone with impratio 100 and 100 iterations), with all
@@ -129,6 +130,7 @@ def time_env_and_replay(
         ratios.append(env_rate / raw_rate)
     breakdown = _step_breakdown(env, steps, td, action_std)
     zero_work = _zero_work_env(env, steps, rounds, td, action_std)
+    zero_work_bare = _zero_work_env(env.base_env, steps, rounds, td, action_std, "bare_env_")
     data = mujoco.MjData(m)
     sub = recorded[: max(2, steps // 6)]
     t = time.perf_counter()
@@ -150,6 +152,7 @@ def time_env_and_replay(
         "ratio_max": max(ratios),
         **breakdown,
         **zero_work,
+        **zero_work_bare,
     }
 
 
@@ -247,7 +250,7 @@ def physics_breakdown(steps: int = 800, num_envs: int = 8) -> list[dict]:
 def _record_stack_io(env, td, actions) -> tuple[list, list, list]:
     """Steps ``env`` through ``actions`` once, recording what the base env's ``_step`` and
     ``_reset`` returned and the inputs of each step's ``mujoco.rollout`` call."""
-    base = env.base_env
+    base = getattr(env, "base_env", env)
     core = base.core
     step_fn, reset_fn, rollout_fn = base._step, base._reset, core._rollout.rollout
     steps_out, resets_out, physics_in = [], [], []
@@ -280,7 +283,7 @@ def _replay_through_stack(env, td, actions, recorded, physics: bool) -> float:
     ``recorded`` outputs — after the same ``mujoco.rollout`` call as the env made, if
     ``physics``. The stack sees the very TensorDicts the env produced, so it takes the same
     branches (the same partial resets)."""
-    base = env.base_env
+    base = getattr(env, "base_env", env)
     core = base.core
     steps_out, resets_out, physics_in = recorded
     it_s = iter([o.clone() for o in steps_out])  # (the stack writes into them)
@@ -304,7 +307,9 @@ def _replay_through_stack(env, td, actions, recorded, physics: bool) -> float:
         base._step, base._reset = step_fn, reset_fn
 
 
-def _zero_work_env(env, steps: int, rounds: int, td, action_std: float) -> dict[str, float]:
+def _zero_work_env(
+    env, steps: int, rounds: int, td, action_std: float, prefix: str = ""
+) -> dict[str, float]:
     """What the TorchRL stack leaves of the raw ceiling for an env whose own work is free.
 
     * ``torchrl_floor_ms_per_step``: the stack alone (no physics either), back to back, caches
@@ -314,11 +319,14 @@ def _zero_work_env(env, steps: int, rounds: int, td, action_std: float) -> dict[
       raw replay of those calls right after — the median of the per-round ratios. No env
       behind this stack, on this machine, can beat it: Python code after a rollout runs slower
       than back to back, since the simulation has just filled both cores' caches.
+
+    ``env`` is the ``TransformedEnv`` or, for the share of ``EnvBase.step`` alone, the bare
+    ``LeggedLocomotion`` (then no cost transform runs).
     """
     actions = random_actions(env, steps, action_std)
     td = td.exclude("next")  # the same start for the recording and every replay
     recorded = _record_stack_io(env, td.clone(), actions)
-    core = env.base_env.core
+    core = getattr(env, "base_env", env).core
     floor_s = _replay_through_stack(env, td, actions, recorded, physics=False)
     out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
     ratios = []
@@ -330,10 +338,10 @@ def _zero_work_env(env, steps: int, rounds: int, td, action_std: float) -> dict[
                                   nstep=core.cfg.decimation, state=out_state, sensordata=out_sens)  # fmt: skip
         ratios.append((time.perf_counter() - t) / stack_s)
     return {
-        "torchrl_floor_ms_per_step": 1e3 * floor_s / steps,
-        "zero_work_env_over_raw": statistics.median(ratios),
-        "zero_work_ratio_min": min(ratios),
-        "zero_work_ratio_max": max(ratios),
+        f"{prefix}torchrl_floor_ms_per_step": 1e3 * floor_s / steps,
+        f"{prefix}zero_work_env_over_raw": statistics.median(ratios),
+        f"{prefix}zero_work_ratio_min": min(ratios),
+        f"{prefix}zero_work_ratio_max": max(ratios),
     }
 
 
@@ -429,8 +437,10 @@ def main() -> None:
         f"env / raw = {r['env_over_raw']:.2f} "
         f"(goal ≥ 0.80) {'✓' if r['env_over_raw'] >= 0.8 else '✗'}; an env doing no work but its "
         f"rollout call, behind the same TorchRL stack: {r['zero_work_env_over_raw']:.2f} "
-        f"({r['zero_work_ratio_min']:.2f}–{r['zero_work_ratio_max']:.2f}); the stack alone, "
-        f"back to back: {r['torchrl_floor_ms_per_step']:.2f} ms/step"
+        f"({r['zero_work_ratio_min']:.2f}–{r['zero_work_ratio_max']:.2f}), without the "
+        f"TransformedEnv and cost transform (bare EnvBase.step): "
+        f"{r['bare_env_zero_work_env_over_raw']:.2f}; the stack alone, back to back: "
+        f"{r['torchrl_floor_ms_per_step']:.2f} ms/step"
         for r in rows
         if r["solver"] == default and r["terrain"] == "flat" and r["randomization"] == "off"
     )
