@@ -84,6 +84,14 @@ def run_steps(env, td, actions: list[torch.Tensor]):
     return td
 
 
+def raw_rollout(core, inputs, out: tuple[np.ndarray, np.ndarray]) -> None:
+    """``mujoco.rollout`` of the env's recorded ``(state, ctrl)`` calls, with the env's own
+    arguments (models, datas, decimation) and output buffers ``out``: its physics and nothing else."""
+    for state, ctrl in inputs:
+        core._rollout.rollout(core._models, core._datas, state, ctrl, skip_checks=True,
+                              nstep=core.cfg.decimation, state=out[0], sensordata=out[1])  # fmt: skip
+
+
 def time_env_and_replay(
     cfg: LocomotionConfig,
     steps: int,
@@ -105,7 +113,7 @@ def time_env_and_replay(
     td = run_steps(env, td, random_actions(env, 3, action_std))  # warm-up
     rollout_fn = core._rollout.rollout
     m = core.model
-    out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
+    out = core._out_state.copy(), core._out_sens.copy()
     env_rates, raw_rates, ratios, recorded = [], [], [], []
 
     def recording(model, datas, initial_state, ctrl, **kw):
@@ -121,9 +129,7 @@ def time_env_and_replay(
         env_rate = cfg.num_envs * steps / (time.perf_counter() - t)
         core._rollout.rollout = rollout_fn
         t = time.perf_counter()
-        for state, ctrl in recorded:  # identical physics work, nothing else
-            rollout_fn(core._models, core._datas, state, ctrl, skip_checks=True,
-                       nstep=cfg.decimation, state=out_state, sensordata=out_sens)  # fmt: skip
+        raw_rollout(core, recorded, out)  # identical physics work, nothing else
         raw_rate = cfg.num_envs * steps / (time.perf_counter() - t)
         env_rates.append(env_rate)
         raw_rates.append(raw_rate)
@@ -288,14 +294,12 @@ def _replay_through_stack(env, td, actions, recorded, physics: bool) -> float:
     steps_out, resets_out, physics_in = recorded
     it_s = iter([o.clone() for o in steps_out])  # (the stack writes into them)
     it_r, it_p = iter([o.clone() for o in resets_out]), iter(physics_in)
-    out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
+    out = core._out_state.copy(), core._out_sens.copy()
     step_fn, reset_fn = base._step, base._reset
 
     def zero_work_step(t):
         if physics:
-            state, ctrl = next(it_p)
-            core._rollout.rollout(core._models, core._datas, state, ctrl, skip_checks=True,
-                                  nstep=core.cfg.decimation, state=out_state, sensordata=out_sens)  # fmt: skip
+            raw_rollout(core, [next(it_p)], out)
         return next(it_s)
 
     base._step, base._reset = zero_work_step, lambda t=None, **kw: next(it_r)
@@ -328,14 +332,12 @@ def _zero_work_env(
     recorded = _record_stack_io(env, td.clone(), actions)
     core = getattr(env, "base_env", env).core
     floor_s = _replay_through_stack(env, td, actions, recorded, physics=False)
-    out_state, out_sens = core._out_state.copy(), core._out_sens.copy()
+    out = core._out_state.copy(), core._out_sens.copy()
     ratios = []
     for _ in range(rounds):
         stack_s = _replay_through_stack(env, td, actions, recorded, physics=True)
         t = time.perf_counter()
-        for state, ctrl in recorded[2]:
-            core._rollout.rollout(core._models, core._datas, state, ctrl, skip_checks=True,
-                                  nstep=core.cfg.decimation, state=out_state, sensordata=out_sens)  # fmt: skip
+        raw_rollout(core, recorded[2], out)
         ratios.append((time.perf_counter() - t) / stack_s)
     return {
         f"{prefix}torchrl_floor_ms_per_step": 1e3 * floor_s / steps,
