@@ -202,6 +202,13 @@ class LocomotionCore:
         out["shape"] = (self.N, self.nstate)
         return out
 
+    @staticmethod
+    def curriculum_state(state: dict | None) -> dict | None:
+        """The terrain curriculum's state inside a :meth:`state_dict` output (``None`` where
+        the env had no curriculum): what an evaluation of a checkpoint draws its tiles from."""
+        tiles = (state or {}).get("tiles") or {}
+        return tiles.get("curriculum")
+
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`'s output (same robot and ``num_envs``)."""
         if tuple(state.get("shape", ())) != (self.N, self.nstate):

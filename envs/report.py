@@ -263,6 +263,11 @@ def write_report(
         lines.append(
             f"| {name} | {kind} | {lim:g} {unit} | {ev:.4f} | {tr:.4f} | {'✓' if ok else '✗'} |"
         )
+    terrain_rows = (
+        [f"| terrain: mean stage of the evaluation's tiles | {final['terrain_mean_stage']:.2f} |"]
+        if "terrain_mean_stage" in final
+        else []
+    )
     lines += [
         "",
         f"**{n_ok} / {len(names)} constraints satisfied** in evaluation.",
@@ -282,13 +287,7 @@ def write_report(
         f"| torque E‖τ‖² (N²m²) | {final['torque_sq']:.2f} |",
         f"| smoothness E[‖Δq_des‖² + ‖Δ²q_des‖²] (rad²) | {final['smoothness']:.5f} |",
         f"| traversability (progress along the command, 0..1) | {final['traversability']:.3f} |",
-        *(
-            [
-                f"| terrain: mean stage of the evaluation's tiles | {final['terrain_mean_stage']:.2f} |"
-            ]
-            if "terrain_mean_stage" in final
-            else []
-        ),
+        *terrain_rows,
         f"| falls per env-minute | {final['falls_per_env_minute']:.3f} |",
         f"| simulation blow-ups (reset) | {int(final.get('instabilities', 0))} |",
         "",

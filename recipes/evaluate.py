@@ -48,8 +48,8 @@ def load_run(run_dir: Path):
     actor, _, _ = make_agent(tcfg, make_env(tcfg, 1, 0).base_env.core)
     ck = load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])
     actor.load_state_dict(ck["actor"])
-    tiles = (ck.get("env") or {}).get("tiles") or {}
-    return "teacher", tcfg, actor.eval(), tcfg, tiles.get("curriculum")
+    reached = envs.LocomotionCore.curriculum_state(ck.get("env"))
+    return "teacher", tcfg, actor.eval(), tcfg, reached
 
 
 def main(argv: list[str] | None = None) -> Path:

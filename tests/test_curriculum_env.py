@@ -103,6 +103,11 @@ def test_curriculum_state_and_tiles_roundtrip_through_state_dict():
     np.testing.assert_array_equal(other.terrain.heights, core.terrain.heights)
     np.testing.assert_array_equal(other.model.hfield_data, core.model.hfield_data)
     assert other.curriculum.state_dict() == core.curriculum.state_dict()
+    # what recipes/evaluate.py reads from a checkpoint's env state: the reached caps
+    assert LocomotionCore.curriculum_state(snap)["caps"] == {t: 4 for t in core.tiles.types}
+    flat = LocomotionCore(LocomotionConfig(num_envs=2))
+    assert LocomotionCore.curriculum_state(flat.state_dict()) is None
+    assert LocomotionCore.curriculum_state(None) is None
     a = np.zeros((N, core.nj))
     np.testing.assert_array_equal(core.step(a)["privileged"], other.step(a)["privileged"])
 
