@@ -49,6 +49,14 @@ class LocomotionConfig:
     """Lateral velocity command range (m/s)."""
     command_wz: tuple[float, float] = (-1.0, 1.0)
     """Yaw-rate command range (rad/s)."""
+    command_keep_prob: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Probability that each command component (v_x, v_y, ω_z) is drawn from its range at a
+    (re)sample; otherwise it is 0 — pure forward, lateral or turning commands then occur often
+    (MuJoCo Playground's Go1 joystick keeps the components with (0.9, 0.25, 0.5)). (1, 1, 1):
+    every component always drawn (the paper's uniform ranges)."""
+    held_commands: tuple[tuple[float, float, float], ...] = ()
+    """Non-empty: env i always gets command ``held_commands[i % len]`` (v_x, v_y, ω_z) instead of
+    draws from the ranges — for held-command probes and videos (``envs.command_response``)."""
     gait_frequency: float = 2.0
     """Phase-clock frequency f (Hz) in Φ = 2πft + Φ_0."""
     phase_offsets: tuple[float, ...] | None = None
@@ -159,6 +167,16 @@ class LocomotionConfig:
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise bad(name, f"range low > high: ({lo}, {hi})")
+        if len(self.command_keep_prob) != 3 or not all(
+            isinstance(p, (int, float)) and 0 <= p <= 1 for p in self.command_keep_prob
+        ):
+            raise bad(
+                "command_keep_prob",
+                f"must be 3 probabilities in [0, 1], got {self.command_keep_prob!r}",
+            )
+        for i, c in enumerate(self.held_commands):
+            if len(c) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in c):
+                raise bad("held_commands", f"entry {i} must be 3 finite numbers, got {c!r}")
         if self.task_kernel not in ("numba", "numpy"):
             raise bad("task_kernel", f"must be 'numba' or 'numpy', got {self.task_kernel!r}")
         if self.tracking_kernel not in ("l2", "exp"):

@@ -358,9 +358,16 @@ class LocomotionCore:
 
     def _sample_commands(self, idx: np.ndarray) -> None:
         c = self.cfg
+        if c.held_commands:  # probes: env i holds command i mod len (no RNG drawn)
+            held = np.asarray(c.held_commands, dtype=np.float64)
+            self.command[idx] = held[idx % len(held)]
+            return
         lo = np.array([c.command_vx[0], c.command_vy[0], c.command_wz[0]])
         hi = np.array([c.command_vx[1], c.command_vy[1], c.command_wz[1]])
         self.command[idx] = self.rng.uniform(lo, hi, (idx.size, 3))
+        if any(p < 1 for p in c.command_keep_prob):  # (no draw at the default: same RNG stream)
+            keep = self.rng.random((idx.size, 3)) < np.asarray(c.command_keep_prob)
+            self.command[idx] *= keep
 
     def _sense(self, idx: np.ndarray) -> np.ndarray:
         """Sensor readings of the freshly reset states ``idx``.

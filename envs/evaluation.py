@@ -31,21 +31,32 @@ from tensordict import TensorDictBase
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from envs.command_response import command_response
 from envs.config import LocomotionConfig
 from envs.constraints import paper_constraints, paper_cost_transform
 from envs.locomotion import LeggedLocomotion
 from envs.measures import command_progress
 
-__all__ = ["evaluate_policy", "traversability", "summarize_rollout", "command_response"]
-
-#: One command at a time: forward, backward, lateral, yaw (vx, vy, ωz).
-PROBE_COMMANDS = ((1.0, 0.0, 0.0), (0.5, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 0.5, 0.0),
-                  (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))  # fmt: skip
+__all__ = [
+    "command_response",
+    "evaluate_policy",
+    "summarize_rollout",
+    "tracking_error_parts",
+    "traversability",
+]
 
 
 def _tracked_velocity(signals: TensorDictBase) -> torch.Tensor:
     """``(v_x, v_y, ω_z)`` in the body frame, the components the command asks for."""
     return torch.cat([signals["base_lin_vel"][..., :2], signals["base_ang_vel"][..., 2:]], -1)
+
+
+def tracking_error_parts(signals: TensorDictBase) -> dict[str, float]:
+    """``tracking_error/vx``, ``/vy``, ``/wz``: the mean of (cmd_vx − v_x)², (cmd_vy − v_y)² and
+    (cmd_ωz − ω_z)² over all steps — which command component the policy does not follow yet
+    (their sum is the tracking error)."""
+    part = ((signals["command"] - _tracked_velocity(signals)) ** 2).reshape(-1, 3).mean(0)
+    return {f"tracking_error/{k}": float(v) for k, v in zip(("vx", "vy", "wz"), part)}
 
 
 def traversability(command: torch.Tensor, lin_vel: torch.Tensor, min_speed: float = 0.1):
@@ -73,10 +84,7 @@ def summarize_rollout(
         "tracking_error": float(nxt["signals", "tracking_error"].mean()),
         "reward": float(nxt["reward"].mean()),
     }
-    # its three parts: which command component the policy does not follow yet
-    sig = nxt["signals"]
-    part = ((sig["command"] - _tracked_velocity(sig)) ** 2).reshape(-1, 3).mean(0).tolist()
-    out.update({f"tracking_error/{k}": v for k, v in zip(("vx", "vy", "wz"), part)})
+    out.update(tracking_error_parts(nxt["signals"]))
     cost = nxt["cost"].reshape(-1, len(constraint_names)).mean(0)
     out.update({f"cost/{n}": float(c) for n, c in zip(constraint_names, cost.tolist())})
     for k in ("tracking", "torque", "smoothness"):
@@ -108,7 +116,8 @@ def evaluate_policy(
 
     Args:
         policy: a TorchRL actor reading the env's keys (teacher or student).
-        config: the training env's config; ``num_envs`` and ``seed`` are replaced.
+        config: the training env's config; ``num_envs`` and ``seed`` are replaced, and commands
+            are drawn uniformly from its ranges (``command_keep_prob`` = 1: the paper's metric).
         num_envs, seconds: evaluation batch and horizon (paper metric: 64 envs × 10 s).
         seed: evaluation seed (fixed, so every checkpoint sees the same commands).
         limits: constraint-limit overrides used in training (for ``cost/<name>`` units only).
@@ -124,7 +133,8 @@ def evaluate_policy(
         raise ValueError(
             f"evaluate_policy: 'seconds' > 0 and 'num_envs' ≥ 1, got {seconds}, {num_envs}."
         )
-    cfg = replace(config, num_envs=num_envs, seed=seed)
+    # the metric is defined on the uniform command ranges, whatever mixture training drew from
+    cfg = replace(config, num_envs=num_envs, seed=seed, command_keep_prob=(1.0, 1.0, 1.0))
     base = LeggedLocomotion(cfg)
     curriculum = base.core.curriculum
     if terrain_curriculum_state is not None:
@@ -155,37 +165,3 @@ def evaluate_policy(
         out["terrain_mean_stage"] = float(stages.mean())
     env.close()
     return out
-
-
-def command_response(
-    policy,
-    config: LocomotionConfig,
-    commands=PROBE_COMMANDS,
-    *,
-    num_envs: int = 4,
-    seconds: float = 3.0,
-    settle_s: float = 1.0,
-    seed: int = 0,
-) -> list[dict[str, float]]:
-    """Velocity the policy reaches for fixed commands: which command components it follows.
-
-    Each command (vx, vy, ωz) is held for ``seconds`` (no resampling) in ``num_envs`` envs; the
-    row gives the body-frame ``v_x``, ``v_y``, ``ω_z`` averaged over the envs and the steps after
-    ``settle_s``, from the env's own signals.
-    """
-    rows = []
-    for vx, vy, wz in commands:
-        cfg = replace(config, num_envs=num_envs, seed=seed, command_vx=(vx, vx),
-                      command_vy=(vy, vy), command_wz=(wz, wz),
-                      command_resample_s=2 * seconds)  # fmt: skip
-        env = LeggedLocomotion(cfg)
-        steps = max(2, int(round(seconds / cfg.policy_dt)))
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            ro = env.rollout(steps, policy, break_when_any_done=False)
-        sig = ro["next", "signals"][:, int(settle_s / cfg.policy_dt) :]
-        got = _tracked_velocity(sig).reshape(-1, 3).mean(0).tolist()
-        cmd = sig["command"].reshape(-1, 3).mean(0).tolist()
-        rows.append({"cmd_vx": cmd[0], "cmd_vy": cmd[1], "cmd_wz": cmd[2],
-                     "v_x": got[0], "v_y": got[1], "w_z": got[2]})  # fmt: skip
-        env.close()
-    return rows

@@ -89,6 +89,10 @@ def plot_run(
     ax[0].set(xlabel="wall time (min)", ylabel="reward per step", title="reward")
     ax[1].plot(*series("tracking_error"), label="training batch")
     ax[1].plot(*series("eval/tracking_error"), "o-", label="deterministic eval")
+    for k, c in zip(("vx", "vy", "wz"), ("C2", "C3", "C4")):  # a mean can hide a missing axis
+        ax[1].plot(
+            *series(f"eval/tracking_error/{k}"), ".--", color=c, lw=0.8, label=f"eval {k} part"
+        )
     ax[1].axhline(0.74, color="grey", ls=":", label="standing still")
     ax[1].set(xlabel="wall time (min)", ylabel="‖Δv_xy‖² + Δω_z²", title="tracking error")
     for a in ax:
@@ -230,11 +234,40 @@ def write_report(
     symmetry_limit: float | None = None,
     title: str = "Teacher",
     video_seconds: float = 6.0,
+    command_response: Sequence[Mapping[str, float]] | None = None,
+    probe_seconds: tuple[float, float] = (8.0, 2.0),
 ) -> Path:
-    """``report.md`` + plots for a run folder; returns the report's path."""
+    """``report.md`` + plots for a run folder; returns the report's path.
+
+    ``command_response``: the rows of :func:`envs.command_response.command_response` (held
+    for ``probe_seconds = (seconds, settle)``), written as a table and ``plots/command_response.png``.
+    """
     rows = metrics.rows
     last = metrics.last
     plot_paths = plot_run(rows, constraints, run.plots, symmetry_limit=symmetry_limit)
+    probe_lines: list[str] = []
+    if command_response:
+        from envs.command_response import (
+            command_response_table,
+            plot_command_response,
+            probes_within_tolerance,
+        )
+
+        plot_paths.append(
+            plot_command_response(command_response, run.plots / "command_response.png")
+        )
+        secs, settle = probe_seconds
+        probe_lines = [
+            "## Command response (held commands, from the simulator state)",
+            "",
+            f"Each probe command held {secs:g} s in {int(command_response[0].get('envs', 0)) or 'the'} "
+            f"envs (deterministic policy, no resampling); body-frame velocity of the floating base "
+            f"averaged after {settle:g} s. **{probes_within_tolerance(command_response)} / "
+            f"{len(command_response)} probes followed** on every axis.",
+            "",
+            *command_response_table(command_response),
+            "",
+        ]
     names = list(constraints) + ([None] if symmetry_limit is not None else [])
     lines = [
         f"# {title} report — `{getattr(run, 'name', run.path.name)}`",
@@ -291,6 +324,7 @@ def write_report(
         f"| falls per env-minute | {final['falls_per_env_minute']:.3f} |",
         f"| simulation blow-ups (reset) | {int(final.get('instabilities', 0))} |",
         "",
+        *probe_lines,
         "## Plots",
         "",
         *[f"![{p.stem}](plots/{p.name})" for p in plot_paths],

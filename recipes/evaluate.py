@@ -2,11 +2,12 @@
 
     python recipes/evaluate.py RUN_DIR                     # 64 envs × 10 s, the paper's metric
     python recipes/evaluate.py RUN_DIR --num-envs 128 --seconds 20 --seed 3 --no-video
-    python recipes/evaluate.py RUN_DIR --command-response  # + the velocity reached per command
 
 Reads ``RUN_DIR/config.json`` (a teacher run of ``ipo_teacher.py`` or a student run of
 ``student.py``) and ``RUN_DIR/checkpoints/latest.pt``; writes ``RUN_DIR/evaluation/`` with
-``eval.json``, ``report.md`` (constraint table) and ``plots/`` (from the run's metrics).
+``eval.json``, ``command_response.json`` (the held-command probes: velocity reached per axis, read
+from the simulator state), ``report.md`` (constraint table, command-response table) and ``plots/``
+(from the run's metrics, and ``command_response.png``).
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from student import StudentConfig, _RecurrentPolicy, load_teacher, make_student 
 from torchrl.envs import InitTracker  # noqa: E402
 
 import envs  # noqa: E402
-from envs.evaluation import command_response, evaluate_policy  # noqa: E402
+from envs.command_response import command_response, command_response_table  # noqa: E402
+from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
 from torchrl_cmdp.runs import MetricsLog, RunFolder, load_config  # noqa: E402
@@ -64,10 +66,17 @@ def main(argv: list[str] | None = None) -> Path:
     )
     p.add_argument("--no-video", action="store_true", help="skip the video")
     p.add_argument(
+        "--probe-seconds",
+        type=float,
+        default=8.0,
+        help="how long each held command of the command-response probe runs (s; the first 2 s "
+        "settle)",
+    )
+    p.add_argument("--probe-envs", type=int, default=8, help="envs per held command")
+    p.add_argument(
         "--command-response",
         action="store_true",
-        help="also hold single commands (forward, backward, lateral, yaw) and write the velocity "
-        "reached to evaluation/command_response.md (teacher runs)",
+        help="(always on now; accepted so that older commands still run)",
     )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -98,20 +107,19 @@ def main(argv: list[str] | None = None) -> Path:
     video_actor = (
         None if args.no_video else (actor if kind == "teacher" else _RecurrentPolicy(actor))
     )
+    settle = min(2.0, args.probe_seconds / 2)
+    make_transforms = (
+        None if kind == "teacher" else (lambda: (InitTracker(), actor.make_tensordict_primer()))
+    )
+    probes = command_response(actor, base_cfg, num_envs=args.probe_envs, seconds=args.probe_seconds,
+                              settle_s=settle, seed=seed, make_transforms=make_transforms)  # fmt: skip
+    (out.path / "command_response.json").write_text(json.dumps(probes, indent=2))
     report = write_report(out, report_cfg, constraints, result,
                           MetricsLog(args.run_dir / "metrics.csv", torchrl_loggers=False),
                           actor=video_actor, env_config=base_cfg, title=f"{kind.capitalize()} evaluation",
-                          symmetry_limit=0.1 if symmetry is not None else None)  # fmt: skip
-    if args.command_response and kind == "teacher":
-        rows = command_response(actor, base_cfg, seed=seed)
-        table = ["| command (vx, vy, ωz) | reached (v_x, v_y, ω_z) |", "|---|---|"] + [
-            f"| ({r['cmd_vx']:g}, {r['cmd_vy']:g}, {r['cmd_wz']:g}) | "
-            f"({r['v_x']:.2f}, {r['v_y']:.2f}, {r['w_z']:.2f}) |"
-            for r in rows
-        ]
-        head = "Each command held 3 s in 4 envs (deterministic); mean of the last 2 s.\n\n"
-        (out.path / "command_response.md").write_text(head + "\n".join(table) + "\n")
-        print("\n".join(table))
+                          symmetry_limit=0.1 if symmetry is not None else None,
+                          command_response=probes, probe_seconds=(args.probe_seconds, settle))  # fmt: skip
+    print("\n".join(command_response_table(probes)))
     print(f"{kind} {args.run_dir}: tracking error {result['tracking_error']:.4f}; report {report}")
     return report
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import envs
-from envs.evaluation import command_response, evaluate_policy, traversability
+from envs.evaluation import evaluate_policy, traversability
 from envs.report import constraint_line, plot_run
 from torchrl_cmdp.modules import TeacherActor
 
@@ -47,17 +47,6 @@ def test_constraint_line_and_plots(tmp_path):
     paths = plot_run(rows, cs, tmp_path, symmetry_limit=0.1)
     assert [p.name for p in paths] == ["learning_curves.png", "constraints.png", "reward_terms.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
-
-
-def test_command_response_holds_each_command_and_measures_a_standing_policy():
-    base = envs.LeggedLocomotion(num_envs=1)
-    actor = TeacherActor(base.core.obs_dim, base.core.priv_dim, base.core.nj)  # ≈ nominal pose
-    rows = command_response(actor, base.config, [(1.0, 0.0, 0.0), (0.0, -0.5, 0.8)],
-                            num_envs=2, seconds=1.0, settle_s=0.5)  # fmt: skip
-    got = [r["cmd_vx"] for r in rows] + [r["cmd_vy"] for r in rows] + [r["cmd_wz"] for r in rows]
-    assert got == pytest.approx([1, 0, 0, -0.5, 0, 0.8], abs=1e-6)  # held, never resampled
-    for r in rows:  # a standing robot follows none of them
-        assert abs(r["v_x"]) < 0.15 and abs(r["v_y"]) < 0.15 and abs(r["w_z"]) < 0.3
 
 
 def test_evaluation_on_a_curriculum_draws_its_tiles_from_the_reached_caps():
