@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,13 +39,15 @@ from torchrl.modules import MLP, ValueOperator  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import envs  # noqa: E402
-from envs.evaluation import evaluate_policy  # noqa: E402
+from envs.command_response import command_response, command_response_table  # noqa: E402
+from envs.evaluation import evaluate_policy, tracking_error_parts  # noqa: E402
 from envs.report import constraint_line, write_report  # noqa: E402
 from torchrl_cmdp import ConstraintSet  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.modules import (  # noqa: E402
     MultiHeadCostValue,
     NormalizedInputs,
+    PopArtOutput,
     TeacherActor,
     update_running_normalizers,
 )
@@ -145,6 +148,10 @@ class TeacherConfig:
     floor_seed1 rollout). With it seed 1 walked forward within 45 min (0.250 vs 0.404 without;
     seed 0: 0.169; benchmarks/results/teacher_default/README.md). Runs made before this field
     existed had none."""
+    normalize_values: bool = False
+    """PopArt output scaling of the value critic (``PopArtOutput``): its network regresses
+    ``(V − μ) / σ`` with (μ, σ) moving averages of the value targets, updated after each GAE
+    with the outputs preserved exactly."""
     actor_cells: tuple[int, ...] = (128, 64, 32)
     """Hidden layers of the actor MLP. legged_gym's flat-ground size; on this machine the update
     (critic fitting and the TRPO step) took 1.0–1.2 s per 512 × 24 batch with it against
@@ -177,6 +184,9 @@ class TeacherConfig:
     """Lateral velocity command range (m/s)."""
     command_wz: tuple[float, float] = (-1.0, 1.0)
     """Yaw-rate command range (rad/s)."""
+    command_keep_prob: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Probability that each training command component (v_x, v_y, ω_z) is drawn from its range,
+    else 0 (``LocomotionConfig.command_keep_prob``). Evaluation always draws all three."""
     terrain: str = "flat"
     """``flat``, ``mixed`` (the five types) or one terrain type (``envs.terrain.TERRAINS``)."""
     terrain_curriculum: str = "curriculum"
@@ -195,6 +205,13 @@ class TeacherConfig:
     """Length of the final evaluation (s)."""
     eval_every_minutes: float = 5.0
     """Also evaluate during training this often (learning curve vs wall time); 0 = never."""
+    probe_envs: int = 8
+    """Envs per held command of the final command-response probe (``envs.command_response``:
+    forward, backward, left, right, turn left / right, a mix, stand)."""
+    probe_seconds: float = 8.0
+    """How long each probe command is held (s)."""
+    probe_settle_s: float = 2.0
+    """The first seconds of each probe are left out of the reached velocity (s)."""
     checkpoint_every: int = 10
     """Write ``checkpoints/latest.pt`` every this many iterations (and at the end)."""
     video: bool = True
@@ -217,11 +234,51 @@ class TeacherConfig:
     preset: str = "default"
     """``default`` or ``smoke`` (a ≤ 2 min run that writes every artefact)."""
 
+    def validate(self) -> TeacherConfig:
+        """Refuses values outside their range with a ``ValueError`` naming the field."""
+
+        def bad(name: str, allowed: str) -> ValueError:
+            return ValueError(f"TeacherConfig.{name}: {allowed}, got {getattr(self, name)!r}")
+
+        if self.algorithm not in ALGORITHMS:
+            raise bad("algorithm", f"must be one of {ALGORITHMS}")
+        checks = {  # field: (predicate, allowed range)
+            "budget_minutes": (lambda v: v >= 0, "must be ≥ 0 (0 = no limit)"),
+            "budget_steps": (lambda v: v >= 0, "must be ≥ 0 (0 = no limit)"),
+            "num_envs": (lambda v: v >= 1, "must be ≥ 1"),
+            "steps_per_iteration": (lambda v: v >= 1, "must be ≥ 1"),
+            "gamma": (lambda v: 0 < v < 1, "must lie in (0, 1)"),
+            "lmbda": (lambda v: 0 <= v <= 1, "must lie in [0, 1]"),
+            "barrier_t": (lambda v: v > 0, "must be > 0"),
+            "alpha": (lambda v: v >= 0, "must be ≥ 0"),
+            "max_kl": (lambda v: v > 0, "must be > 0"),
+            "init_std": (lambda v: v > 0, "must be > 0"),
+            "min_std": (lambda v: v > 0, "must be > 0"),
+            "critic_epochs": (lambda v: v >= 1, "must be ≥ 1"),
+            "eval_envs": (lambda v: v >= 1, "must be ≥ 1"),
+            "eval_seconds": (lambda v: v > 0, "must be > 0"),
+            "probe_envs": (lambda v: v >= 1, "must be ≥ 1"),
+            "probe_seconds": (lambda v: v > 0, "must be > 0"),
+            "probe_settle_s": (
+                lambda v: 0 <= v < self.probe_seconds,
+                f"must lie in [0, probe_seconds = {self.probe_seconds})",
+            ),
+        }
+        for name, (ok, allowed) in checks.items():
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and ok(v)):
+                raise bad(name, allowed)
+        return self
+
 
 # Values for fields that older runs' config.json lack, as those runs ran (``load_config``). Set
 # after the class: a string-annotated ClassVar is not recognised when the script runs as
 # ``__main__`` under another runner (``python -m cProfile``), and a dict field is refused.
-TeacherConfig.LEGACY_DEFAULTS = {"normalize_inputs": False, "std_decay_steps": 0}
+TeacherConfig.LEGACY_DEFAULTS = {
+    "normalize_inputs": False,
+    "std_decay_steps": 0,
+    "normalize_values": False,
+}
 
 PRESETS: dict[str, dict] = {
     "default": {},
@@ -236,6 +293,9 @@ PRESETS: dict[str, dict] = {
         eval_every_minutes=0.0,
         checkpoint_every=2,
         video_seconds=1.0,
+        probe_envs=2,
+        probe_seconds=1.0,
+        probe_settle_s=0.5,
         # the std schedule (off by default) runs to its end within the run, so the resume test
         # covers it
         std_decay_steps=64 * 16 * 4,
@@ -259,6 +319,7 @@ def make_env(cfg: TeacherConfig, num_envs: int, seed: int) -> TransformedEnv:
         command_vx=tuple(cfg.command_vx),
         command_vy=tuple(cfg.command_vy),
         command_wz=tuple(cfg.command_wz),
+        command_keep_prob=tuple(cfg.command_keep_prob),
         terrain=cfg.terrain,
         terrain_curriculum="off" if cfg.terrain == "flat" else cfg.terrain_curriculum,
         curriculum_threshold=cfg.curriculum_threshold,
@@ -287,10 +348,10 @@ def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, M
     value_net = MLP(
         in_features=width, out_features=1, num_cells=list(cfg.critic_cells), activation_class=nn.ELU
     )
-    value = ValueOperator(
-        NormalizedInputs(value_net, width) if cfg.normalize_inputs else value_net,
-        in_keys=["observation", "privileged"],
-    )
+    value_net = NormalizedInputs(value_net, width) if cfg.normalize_inputs else value_net
+    if cfg.normalize_values:
+        value_net = PopArtOutput(value_net, 1)
+    value = ValueOperator(value_net, in_keys=["observation", "privileged"])
     cost_value = MultiHeadCostValue(
         ["observation", "privileged"],
         len(envs.ENV_CONSTRAINTS),
@@ -388,8 +449,6 @@ def set_rng_state(state: dict) -> None:
 # ----------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> Path:
     cfg, resume = parse_config(TeacherConfig, PRESETS, argv, description=__doc__)
-    if cfg.algorithm not in ALGORITHMS:
-        raise SystemExit(f"--algorithm must be one of {ALGORITHMS}, got {cfg.algorithm!r}")
     run = RunFolder.open(cfg, resume, default_name=f"{cfg.algorithm}_{cfg.robot}_s{cfg.seed}")
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
@@ -498,10 +557,15 @@ def main(argv: list[str] | None = None) -> Path:
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
         loss.estimate_advantages(batch)
+        if cfg.normalize_values:  # towards this batch's targets; V(s) itself is unchanged
+            value.module.update(batch[critic_loss.tensor_keys.value_target])
+        t_gae = time.perf_counter()
         info = updater.step(batch)
         if isinstance(loss, PPOLagLoss):
             loss.update_multipliers(batch)
+        t_policy = time.perf_counter()
         critic_total = fit_critics(critic_loss, critic_opt, batch, cfg)
+        t_critic = time.perf_counter()
         if cfg.normalize_inputs:  # after the update, so each batch is judged by its own policy
             x = torch.cat([batch["observation"], batch["privileged"]], dim=-1)
             update_running_normalizers(actor, value, cost_value, x=x)
@@ -518,8 +582,14 @@ def main(argv: list[str] | None = None) -> Path:
             "steps_per_s": frames / (t2 - t0),
             "collect_s": t1 - t0,
             "update_s": t2 - t1,
+            # the update's parts (benchmarks/iteration_profile.py)
+            "gae_s": t_gae - t1,
+            "policy_step_s": t_policy - t_gae,
+            "critic_fit_s": t_critic - t_policy,
+            "normalizer_s": t2 - t_critic,
             "reward": float(nxt["reward"].mean()),
             "tracking_error": float(nxt["signals", "tracking_error"].mean()),
+            **tracking_error_parts(nxt["signals"]),
             **{
                 f"reward/{k}": float(nxt["reward_terms", k].mean())
                 for k in ("tracking", "torque", "smoothness")
@@ -540,25 +610,30 @@ def main(argv: list[str] | None = None) -> Path:
                 }
             )
             row["curriculum/mean_stage"] = float(core.tiles.tile_stage.mean())
+        t3 = time.perf_counter()
         if symmetry is not None:
             with torch.no_grad():
                 row["cost/symmetry"] = float(symmetry.cost(actor, batch.reshape(-1)[:4096]))
         if elapsed >= next_eval:
             # The learning curve's deterministic evaluations count against the time budget.
-            t3 = time.perf_counter()
+            t4 = time.perf_counter()
             ev = evaluate()
             row.update({f"eval/{k}": v for k, v in ev.items()})
             next_eval += 60 * cfg.eval_every_minutes
-            elapsed += time.perf_counter() - t3
+            row["eval_s"] = time.perf_counter() - t4
+        # logging counts against the budget too (it is part of what an iteration costs)
+        row["log_s"] = time.perf_counter() - t3 - row.get("eval_s", 0.0)
+        elapsed += time.perf_counter() - t3
         metrics.append(row)
         budget.advance(bar, elapsed, steps)
-        bar.set_postfix(
-            sps=f"{row['steps_per_s']:.0f}",
-            R=f"{row['reward']:.2f}",
-            err=f"{row['tracking_error']:.3f}",
-        )
+        parts = "/".join(f"{row[f'tracking_error/{k}']:.3f}" for k in ("vx", "vy", "wz"))
+        bar.set_postfix(sps=f"{row['steps_per_s']:.0f}", R=f"{row['reward']:.2f}",
+                        err=f"{row['tracking_error']:.3f}")  # fmt: skip
         extra = {"symmetry": row["cost/symmetry"]} if "cost/symmetry" in row else {}
-        tqdm.write(f"{it:>5} " + constraint_line(constraints, cost.tolist(), extra=extra))
+        tqdm.write(
+            f"{it:>5} err vx/vy/wz {parts}  "
+            + constraint_line(constraints, cost.tolist(), extra=extra)
+        )
         if it % cfg.checkpoint_every == 0:
             checkpoint()
     bar.close()
@@ -567,6 +642,10 @@ def main(argv: list[str] | None = None) -> Path:
     # --- final deterministic evaluation → report card, plots, video
     final = evaluate()
     (run.path / "eval.json").write_text(json.dumps(final, indent=2))
+    probes = command_response(actor, base.config, num_envs=cfg.probe_envs,
+                              seconds=cfg.probe_seconds, settle_s=cfg.probe_settle_s,
+                              seed=cfg.seed + 1000)  # fmt: skip
+    (run.path / "command_response.json").write_text(json.dumps(probes, indent=2))
     write_report(
         run,
         cfg,
@@ -577,7 +656,10 @@ def main(argv: list[str] | None = None) -> Path:
         env_config=base.config,
         symmetry_limit=0.1 if symmetry is not None else None,
         video_seconds=cfg.video_seconds,
+        command_response=probes,
+        probe_seconds=(cfg.probe_seconds, cfg.probe_settle_s),
     )
+    tqdm.write("\n".join(command_response_table(probes)))
     print(f"run folder: {run.path}")
     return run.path
 

@@ -16,6 +16,17 @@ CASES = {
     "update_time": ["--quick"],
     "env_throughput": ["--steps", "3", "--rounds", "1"],
     "cost_critic": ["--iters", "2", "--frames", "12800", "--tail", "50"],
+    "iteration_profile": [
+        "--iterations",
+        "5",
+        "--num-envs",
+        "16",
+        "--steps-per-iteration",
+        "8",
+        "--extra",
+        "--critic-epochs",
+        "1",
+    ],  # fmt: skip
 }
 
 

@@ -100,3 +100,82 @@ def test_teacher_and_cost_critic_normalise_the_concatenated_raw_inputs():
     fresh = TeacherActor(10, 6, 3, latent_dim=4, encoder_cells=[8], normalize_inputs=True)
     fresh.load_state_dict(actor.state_dict())
     torch.testing.assert_close(fresh(td.clone())["loc"], out["loc"])
+
+
+# ----------------------------------------------------------------------------- PopArt
+def test_popart_preserves_outputs_across_updates_and_tracks_the_target_moments():
+    from torchrl_cmdp.modules import PopArtOutput
+
+    torch.manual_seed(0)
+    critic = PopArtOutput(MLP(in_features=4, out_features=2, num_cells=[16]), 2, momentum=0.25)
+    x = torch.randn(50, 4)
+    t1 = torch.stack([torch.full((300,), -1000.0), torch.zeros(300)], -1) + torch.randn(300, 2)
+    t2 = 3 * t1 + 7
+    before = critic(x)
+    critic.update(t1)  # the first update only sets (μ, σ): V ≈ μ from the start
+    torch.testing.assert_close(critic(x), critic.mean + critic.std * before)
+    outputs = [critic(x)]
+    critic.update(t2)
+    # W' = Wσ/σ', b' = (σb + μ − μ')/σ': exact
+    torch.testing.assert_close(critic(x), outputs[0], atol=1e-3, rtol=1e-6)
+    # hand values: the first batch's moments, then an EMA with weight 0.25 on the second
+    m1, s1 = t1.double().mean(0), t1.double().square().mean(0)
+    m2, s2 = t2.double().mean(0), t2.double().square().mean(0)
+    mean, second = 0.75 * m1 + 0.25 * m2, 0.75 * s1 + 0.25 * s2
+    torch.testing.assert_close(critic.mean.double(), mean, rtol=1e-5, atol=1e-3)
+    std = (second - mean.square()).clamp_min(0).sqrt()
+    torch.testing.assert_close(critic.std.double(), std, rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(critic.normalize(t2), (t2 - critic.mean) / critic.std)
+
+
+def test_popart_critic_fits_returns_of_order_a_thousand_where_the_plain_one_cannot():
+    """Targets V = −1000 + 50·x₀ (returns of a −10-per-step reward at γ = 0.99): after PopArt's
+    update the network only regresses x₀ (unit scale); 300 Adam steps at lr 1e-3 fit it, while
+    the same MLP without it is still hundreds off (its output layer must travel to −1000)."""
+    from torchrl_cmdp.modules import PopArtOutput
+    from torchrl_cmdp.objectives import ValueAndCostCriticLoss
+
+    def fit(popart: bool) -> float:
+        torch.manual_seed(1)
+        net = MLP(in_features=3, out_features=1, num_cells=[32, 32])
+        module = PopArtOutput(net, 1) if popart else net
+        from torchrl.modules import ValueOperator
+
+        value = ValueOperator(module, in_keys=["observation"])
+        loss = ValueAndCostCriticLoss(value)
+        x = torch.randn(2048, 3)
+        td = TensorDict({"observation": x, "value_target": -1000 + 50 * x[:, :1]}, [2048])
+        if popart:
+            module.update(td["value_target"])
+        opt = torch.optim.Adam(value.parameters(), lr=1e-3)
+        for _ in range(300):
+            opt.zero_grad()
+            loss(td)["loss_value"].backward()
+            opt.step()
+        with torch.no_grad():
+            return float((value(td.clone())["state_value"] - td["value_target"]).abs().mean())
+
+    assert fit(popart=True) < 5.0  # 0.5 % of the level, 10 % of the slope's std
+    assert fit(popart=False) > 100.0
+
+
+def test_popart_loss_is_the_squared_error_in_network_units_and_bad_input_is_named():
+    from torchrl.modules import ValueOperator
+
+    from torchrl_cmdp.modules import PopArtOutput
+    from torchrl_cmdp.objectives import ValueAndCostCriticLoss
+
+    module = PopArtOutput(MLP(in_features=2, out_features=1, num_cells=[4]), 1)
+    module.update(torch.tensor([[10.0], [30.0]]))  # μ = 20, σ = 10
+    value = ValueOperator(module, in_keys=["observation"])
+    td = TensorDict({"observation": torch.randn(6, 2), "value_target": torch.randn(6, 1)}, [6])
+    with torch.no_grad():
+        pred = value(td.clone())["state_value"]
+        got = ValueAndCostCriticLoss(value)(td)["loss_value"]
+    torch.testing.assert_close(got, ((pred - td["value_target"]) / 10).square().mean())
+    with pytest.raises(ValueError, match="NaN"):
+        module.update(torch.tensor([[float("nan")]]))
+    with pytest.raises(ValueError, match="last nn.Linear must have 3 outputs"):
+        PopArtOutput(MLP(in_features=2, out_features=1, num_cells=[4]), 3)
+    with pytest.raises(ValueError, match="momentum"):
+        PopArtOutput(MLP(in_features=2, out_features=1, num_cells=[4]), 1, momentum=0.0)

@@ -13,9 +13,12 @@ from pathlib import Path
 
 import pytest
 
+from envs.command_response import PROBE_COMMANDS
+
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE = ROOT / "recipes" / "ipo_teacher.py"
-TIMING = {"wall_s", "steps_per_s", "collect_s", "update_s"}
+TIMING = {"wall_s", "steps_per_s", "collect_s", "update_s", "gae_s", "policy_step_s", "critic_fit_s",
+          "normalizer_s", "log_s", "eval_s"}  # fmt: skip
 
 
 def _cmd(*args):
@@ -58,7 +61,8 @@ def reference_run(tmp_path_factory):
 def test_smoke_run_writes_every_artefact(reference_run):
     run = reference_run
     for name in ("config.json", "metrics.csv", "eval.json", "report.md", "checkpoints/latest.pt",
-                 "plots/learning_curves.png", "plots/constraints.png", "plots/reward_terms.png"):  # fmt: skip
+                 "plots/learning_curves.png", "plots/constraints.png", "plots/reward_terms.png",
+                 "command_response.json", "plots/command_response.png"):  # fmt: skip
         assert (run / name).is_file() and (run / name).stat().st_size > 0, name
     cfg = json.loads((run / "config.json").read_text())
     assert (
@@ -74,8 +78,14 @@ def test_smoke_run_writes_every_artefact(reference_run):
         "| symmetry |",
         "tracking error",
         "traversability",
+        "## Command response",
     ):
         assert needle in report, needle
+    # every probe in the report and the per-iteration log has the tracking error's three parts
+    assert sum(line.startswith("| (") for line in report.splitlines()) == len(PROBE_COMMANDS)
+    for r in rows:
+        parts = [float(r[f"tracking_error/{k}"]) for k in ("vx", "vy", "wz")]
+        assert math.isclose(sum(parts), float(r["tracking_error"]), rel_tol=1e-4)
     assert ("video.mp4" in report and (run / "video.mp4").is_file()) or "no video" in report
 
 
@@ -183,13 +193,17 @@ def test_student_evaluate_and_export_on_the_smoke_teacher(reference_run, tmp_pat
     )  # DAgger schedule ran out
     for run, kind in ((reference_run, "teacher"), (student, "student")):
         res = subprocess.run([sys.executable, str(recipes / "evaluate.py"), str(run), "--num-envs", "4",
-                              "--seconds", "0.5", "--no-video", "--command-response"], env=_env(),
+                              "--seconds", "0.5", "--no-video", "--probe-seconds", "0.6",
+                              "--probe-envs", "2"], env=_env(),
                              capture_output=True, text=True, timeout=600)  # fmt: skip
         assert res.returncode == 0, res.stderr[-3000:]
         assert json.loads((run / "evaluation" / "eval.json").read_text())["kind"] == kind
-        if kind == "teacher":  # one row per probe command
-            table = (run / "evaluation" / "command_response.md").read_text().splitlines()
-            assert sum(line.startswith("| (") for line in table) == 6
+        # the held-command probes, for the teacher and the recurrent student: one row each
+        probes = json.loads((run / "evaluation" / "command_response.json").read_text())
+        assert [(r["cmd_vx"], r["cmd_vy"], r["cmd_wz"]) for r in probes] == list(PROBE_COMMANDS)
+        report = (run / "evaluation" / "report.md").read_text().splitlines()
+        assert sum(line.startswith("| (") for line in report) == len(PROBE_COMMANDS)
+        assert (run / "evaluation" / "plots" / "command_response.png").stat().st_size > 10_000
         res = subprocess.run([sys.executable, str(recipes / "export.py"), str(run)], env=_env(),
                              capture_output=True, text=True, timeout=600)  # fmt: skip
         assert res.returncode == 0, res.stderr[-3000:]  # export_policy checks both files to 1e-5

@@ -37,10 +37,29 @@ def test_every_recipe_help_lists_its_flags():
     for script, flag in (
         ("recipes/ipo_teacher.py", "--critic-epochs"),
         ("recipes/student.py", "--budget-minutes"),
-        ("recipes/evaluate.py", "--command-response"),
+        ("recipes/evaluate.py", "--probe-seconds"),
         ("recipes/export.py", "run_dir"),
     ):
         out = subprocess.run([sys.executable, script, "--help"], cwd=ROOT, capture_output=True,
                              text=True, timeout=120)  # fmt: skip
         assert out.returncode == 0, (script, out.stderr[-1000:])
         assert flag in out.stdout, script
+
+
+def test_teacher_config_errors_are_one_line_naming_the_field(tmp_path):
+    cases = {
+        ("--budget-minutes", "-3"): "TeacherConfig.budget_minutes: must be ≥ 0",
+        ("--probe-envs", "0"): "TeacherConfig.probe_envs: must be ≥ 1",
+        ("--probe-seconds", "2", "--probe-settle-s", "2"): "TeacherConfig.probe_settle_s",
+        ("--probe-seconds", "nan"): "TeacherConfig.probe_seconds: must be > 0",
+        ("--gamma", "1.0"): "TeacherConfig.gamma: must lie in (0, 1)",
+        ("--algorithm", "sac"): "TeacherConfig.algorithm: must be one of",
+    }
+    for args, message in cases.items():
+        out = subprocess.run([sys.executable, "recipes/ipo_teacher.py", *args, "--output-dir",
+                              str(tmp_path)], cwd=ROOT, capture_output=True, text=True,
+                             timeout=120)  # fmt: skip
+        assert out.returncode != 0, args
+        lines = out.stderr.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0], (args, out.stderr[-500:])
+    assert not any(tmp_path.iterdir())  # refused before a run folder was made

@@ -86,7 +86,8 @@ def parse_config(
     Precedence: dataclass defaults < ``--preset`` < explicit flags. A ``dict[str, float]`` field
     named ``limits`` is set with repeated ``--limit NAME=VALUE``; tuple fields take several values.
     With ``--resume RUN_DIR`` the run's saved config is used and other flags are refused (a
-    resumed run must be the same run).
+    resumed run must be the same run). A config class with a ``validate()`` method is validated;
+    a ``ValueError`` it raises exits with that one line.
     """
     import argparse
 
@@ -142,7 +143,13 @@ def parse_config(
     for k, v in list(values.items()):
         if typing.get_origin(hints[k]) is tuple:
             values[k] = tuple(v)
-    return dataclasses.replace(defaults, **values), None
+    config = dataclasses.replace(defaults, **values)
+    if hasattr(config, "validate"):  # one line naming the field, no traceback
+        try:
+            config.validate()
+        except ValueError as err:
+            raise SystemExit(f"error: {err}") from None
+    return config, None
 
 
 def load_config(cls, run_dir: str | Path) -> Any:

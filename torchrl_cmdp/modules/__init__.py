@@ -18,6 +18,7 @@ from torchrl_cmdp.modules.critics import (
 )
 from torchrl_cmdp.modules.normalization import (
     NormalizedInputs,
+    PopArtOutput,
     RunningNormalizer,
     update_running_normalizers,
 )
@@ -28,6 +29,7 @@ __all__ = [
     "MultiHeadCostNet",
     "MultiHeadCostValue",
     "NormalizedInputs",
+    "PopArtOutput",
     "RunningNormalizer",
     "SeparateCostNets",
     "SeparateCostValues",

@@ -1,4 +1,5 @@
-"""Running input normalisation that travels with the network (export, distillation, symmetry)."""
+"""Running input normalisation that travels with the network (export, distillation, symmetry),
+and PopArt output scaling for critics whose targets are far from unit scale."""
 
 from __future__ import annotations
 
@@ -7,7 +8,13 @@ from torch import nn
 
 from torchrl_cmdp.modules._inputs import cat_inputs
 
-__all__ = ["NormalizedInputs", "RunningNormalizer", "batch_moments", "update_running_normalizers"]
+__all__ = [
+    "NormalizedInputs",
+    "PopArtOutput",
+    "RunningNormalizer",
+    "batch_moments",
+    "update_running_normalizers",
+]
 
 
 class RunningNormalizer(nn.Module):
@@ -120,3 +127,93 @@ def update_running_normalizers(*modules: nn.Module, x: torch.Tensor) -> int:
         for norm in norms:
             norm.merge(*moments)
     return len(norms)
+
+
+class PopArtOutput(nn.Module):
+    """``x ↦ μ + σ ⊙ module(x)``: a critic whose outputs live on the scale of its targets while
+    its network regresses unit-scale numbers (van Hasselt et al. 2016, "PopArt").
+
+    With per-step rewards of order 10 and γ = 0.99 the returns a value critic must output are
+    of order 10³; an MLP initialised around 0 and trained by Adam at lr 1e-3 needs thousands of
+    steps just to reach that level, and meanwhile its errors swamp the advantages. Here the
+    network's last linear layer only has to produce ``(V − μ) / σ``. :meth:`update` moves
+    ``(μ, σ)`` towards a batch of targets (exponential moving average of the first two
+    moments, ``momentum``; the first update takes the batch's moments and leaves the network
+    alone, so an untrained critic starts at V ≈ μ) and from then on rescales that last layer so
+    that every output is *preserved exactly* across an update:
+    ``W' = W σ / σ'``, ``b' = (σ b + μ − μ') / σ'``. Use :meth:`normalize` on targets to
+    regress in the network's units (``ValueAndCostCriticLoss`` does when it finds one).
+
+    Args:
+        module: the network; its last ``nn.Linear`` (with ``num_outputs`` outputs) is rescaled.
+        num_outputs: output width (1 for a value critic, K for a cost critic).
+        momentum: weight of a new batch in the moving moments.
+        min_std: floor of σ (targets that are constant so far).
+
+    Examples:
+        >>> from torchrl.modules import MLP
+        >>> critic = PopArtOutput(MLP(in_features=3, out_features=1, num_cells=[8]), 1)
+        >>> x = torch.randn(5, 3)
+        >>> critic.update(torch.full((100, 1), -1000.0) + torch.randn(100, 1))  # sets (μ, σ)
+        >>> float(critic.mean) < -999
+        True
+        >>> before = critic(x)
+        >>> critic.update(torch.full((100, 1), -500.0) + 5 * torch.randn(100, 1))
+        >>> torch.allclose(critic(x), before, atol=1e-3)  # outputs preserved
+        True
+    """
+
+    def __init__(
+        self, module: nn.Module, num_outputs: int, *, momentum: float = 0.1, min_std: float = 1e-2
+    ) -> None:
+        super().__init__()
+        if not 0 < momentum <= 1:
+            raise ValueError(f"PopArtOutput: 'momentum' must lie in (0, 1], got {momentum}.")
+        if not min_std > 0:
+            raise ValueError(f"PopArtOutput: 'min_std' must be > 0, got {min_std}.")
+        linears = [m for m in module.modules() if isinstance(m, nn.Linear)]
+        if not linears or linears[-1].out_features != num_outputs:
+            raise ValueError(
+                f"PopArtOutput: the module's last nn.Linear must have {num_outputs} outputs "
+                f"(got {linears[-1].out_features if linears else 'no nn.Linear'})."
+            )
+        self.module = module
+        self.last = linears[-1]
+        self.momentum, self.min_std = float(momentum), float(min_std)
+        self.register_buffer("mean", torch.zeros(num_outputs))
+        self.register_buffer("second_moment", torch.ones(num_outputs))
+        self.register_buffer("count", torch.zeros((), dtype=torch.int64))
+
+    @property
+    def std(self) -> torch.Tensor:
+        return (self.second_moment - self.mean.square()).clamp_min(0).sqrt().clamp_min(self.min_std)
+
+    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        return self.mean + self.std * self.module(*xs)
+
+    def normalize(self, target: torch.Tensor) -> torch.Tensor:
+        """Targets in the network's units, ``(target − μ) / σ``."""
+        return (target - self.mean) / self.std
+
+    @torch.no_grad()
+    def update(self, targets: torch.Tensor) -> None:
+        """Move ``(μ, σ)`` towards the moments of ``targets`` (``[..., num_outputs]``), keeping
+        every output of the critic unchanged."""
+        k = self.mean.numel()
+        t = targets.reshape(-1, k).to(torch.float64)
+        if t.shape[0] == 0:
+            return
+        if not torch.isfinite(t).all():
+            raise ValueError("PopArtOutput.update: targets contain NaN or inf.")
+        old_mean, old_std = self.mean.clone(), self.std.clone()
+        m1, m2 = t.mean(0), t.square().mean(0)
+        first = int(self.count) == 0
+        beta = 1.0 if first else self.momentum
+        self.mean.copy_((1 - beta) * self.mean.double() + beta * m1)
+        self.second_moment.copy_((1 - beta) * self.second_moment.double() + beta * m2)
+        self.count.add_(t.shape[0])
+        if first:  # an untrained critic's outputs are not worth preserving: start at V ≈ μ
+            return
+        new_std = self.std
+        self.last.weight.mul_((old_std / new_std)[:, None])
+        self.last.bias.copy_((old_std * self.last.bias + old_mean - self.mean) / new_std)

@@ -9,6 +9,8 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 
+from torchrl_cmdp.modules.normalization import PopArtOutput
+
 __all__ = ["ValueAndCostCriticLoss"]
 
 
@@ -18,7 +20,9 @@ class ValueAndCostCriticLoss(LossModule):
     The cost targets of different constraints have different units and scales (probabilities
     vs metres), so each head's squared error is divided by its target's batch variance when
     ``normalize_cost_heads`` is on (default): every head then weighs the same in the shared
-    backbone, whatever its unit. ``cost_value_error`` [K] reports the raw per-head MSE.
+    backbone, whatever its unit. ``cost_value_error`` [K] reports the raw per-head MSE. When
+    the value critic holds a :class:`~torchrl_cmdp.modules.PopArtOutput`, ``loss_value`` is
+    the squared error in its network's units, ``E[((V(s) − V^targ) / σ)²]``.
 
     Args:
         value_network: reward critic writing ``state_value`` (or ``None``).
@@ -46,6 +50,12 @@ class ValueAndCostCriticLoss(LossModule):
         self.value_network = value_network
         self.cost_value_network = cost_value_network
         self.normalize_cost_heads = normalize_cost_heads
+        # a PopArt output inside the value critic: regress in its network's units
+        self._value_popart = next(
+            (m for m in (value_network.modules() if value_network is not None else ())
+             if isinstance(m, PopArtOutput)),
+            None,
+        )  # fmt: skip
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -67,7 +77,10 @@ class ValueAndCostCriticLoss(LossModule):
             pred = self.value_network(
                 tensordict.select(*self.value_network.in_keys).clone(False)
             ).get(self.tensor_keys.value)
-            out["loss_value"] = (pred - target.detach()).pow(2).mean()
+            err = pred - target.detach()
+            if self._value_popart is not None:  # (pred − target) / σ = net(s) − normalised target
+                err = err / self._value_popart.std
+            out["loss_value"] = err.pow(2).mean()
         if self.cost_value_network is not None:
             target = tensordict.get(self.tensor_keys.cost_value_target).detach()
             pred = self.cost_value_network(

@@ -86,22 +86,26 @@ class _TrustRegionBase:
             generator=self.generator,
         )
 
-    def _evaluate(self, td):
+    def _info(self, td, out) -> dict[str, Tensor]:
+        """What the line search judges a candidate by, from the loss module's output ``out``."""
         loss = self.loss_module
+        info = {"objective": _objective(out), "kl": out["kl"]}
+        if hasattr(loss, "feasibility") and loss.num_constraints + (loss.symmetry is not None) > 0:
+            info["barrier_args"] = loss.feasibility(td, out)
+        if "surrogate_cost" in out.keys() and hasattr(loss, "discounted_limits"):
+            info["constraint_values"] = out["surrogate_cost"] - loss.discounted_limits
+        return info
 
+    def _evaluate(self, td):
         def evaluate():
-            out = loss(td)
-            info = {"objective": _objective(out), "kl": out["kl"]}
-            if (
-                hasattr(loss, "feasibility")
-                and loss.num_constraints + (loss.symmetry is not None) > 0
-            ):
-                info["barrier_args"] = loss.feasibility(td, out)
-            if "surrogate_cost" in out.keys() and hasattr(loss, "discounted_limits"):
-                info["constraint_values"] = out["surrogate_cost"] - loss.discounted_limits
-            return info
+            return self._info(td, self.loss_module(td))
 
         return evaluate
+
+    def _reference(self, td, out) -> dict[str, Tensor]:
+        """The line search's reference at θ_i: the loss already evaluated there by :meth:`_begin`
+        (the loss is a deterministic function of θ and the batch: no second forward pass)."""
+        return {k: v.detach() for k, v in self._info(td, out).items()}
 
 
 class TrustRegionUpdater(_TrustRegionBase):
@@ -138,7 +142,7 @@ class TrustRegionUpdater(_TrustRegionBase):
         expected = float(torch.dot(g, full_step))
         evaluate = self._evaluate(td)
         criteria = [KLWithin(self.kl_accept_factor * self.max_kl), ObjectiveImproved()]
-        reference = {k: v.detach() for k, v in evaluate().items()}
+        reference = self._reference(td, out)
         if "barrier_args" in reference:
             criteria.append(AllPositive("barrier_args"))
         res = backtracking_line_search(
@@ -192,7 +196,7 @@ class CPOUpdater(_TrustRegionBase):
         fvp = self._fvp(td, params)
         res = cpo_step(g.detach(), B.detach(), c, self.max_kl, fvp=fvp, cg_iters=self.cg_iters)
         evaluate = self._evaluate(td)
-        reference = {k: v.detach() for k, v in evaluate().items()}
+        reference = self._reference(td, out)
         criteria = [
             KLWithin(self.kl_accept_factor * self.max_kl),
             ConstraintsSatisfied("constraint_values", allow_infeasible_decrease=True),
