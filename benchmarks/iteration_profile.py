@@ -6,7 +6,8 @@ Every run of ``recipes/ipo_teacher.py`` times each phase of each iteration in it
 phase's share of the median iteration, measured within one run — for the run folders given, or
 for a fresh run of the default configuration it launches (``--iterations`` iterations, step
 budget, no periodic evaluation), and checks the goal: the update (GAE + policy step + critic fit
-+ normaliser) ≤ 35 % of the iteration.
++ normaliser) ≤ 35 % of the iteration. Runs older than the per-phase columns are profiled as
+collect vs update (their whole update under ``policy_step_s``).
 
     python benchmarks/iteration_profile.py                            # fresh default run, 60 iterations
     python benchmarks/iteration_profile.py --iterations 30 --extra --critic-epochs 2
@@ -47,10 +48,14 @@ def profile(run_dir: Path, skip: int = 3) -> dict:
     and torch first calls) and each phase's share of the sum of medians."""
     with open(run_dir / "metrics.csv", newline="") as f:
         rows = [r for r in csv.DictReader(f)][skip:]
-    rows = [r for r in rows if r.get("policy_step_s")]
     if not rows:
-        raise SystemExit(f"{run_dir}: no per-phase timings in metrics.csv (a run older than them)")
-    med = {k: statistics.median(float(r[k] or 0.0) for r in rows) for k, _ in PHASES}
+        raise SystemExit(f"{run_dir}: fewer than {skip + 1} iterations in metrics.csv")
+    if rows[0].get("policy_step_s"):
+        med = {k: statistics.median(float(r[k] or 0.0) for r in rows) for k, _ in PHASES}
+    else:  # a run older than the per-phase timings: collect vs the whole update only
+        med = {k: 0.0 for k, _ in PHASES}
+        med["collect_s"] = statistics.median(float(r["collect_s"]) for r in rows)
+        med["policy_step_s"] = statistics.median(float(r["update_s"]) for r in rows)
     evals = [float(r["eval_s"]) for r in rows if r.get("eval_s")]
     total = sum(med.values())
     out = {"run": run_dir.name, "iterations": len(rows)}

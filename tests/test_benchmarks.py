@@ -3,6 +3,7 @@
 Their figures are not asserted here: speed belongs in the benchmarks themselves.
 """
 
+import math
 import os
 import subprocess
 import sys
@@ -46,3 +47,23 @@ def test_benchmark_script_writes_its_three_outputs(name, tmp_path):
         path = tmp_path / f"{name}.{ext}"
         assert path.exists() and path.stat().st_size > 0, path
     assert "## Command" in (tmp_path / f"{name}.md").read_text()
+
+
+def test_iteration_profile_medians_and_update_share_hand_values(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from iteration_profile import profile
+
+    run = tmp_path / "run"
+    run.mkdir()
+    cols = ["iteration", "env_steps", "collect_s", "gae_s", "policy_step_s", "critic_fit_s",
+            "normalizer_s", "log_s", "eval_s"]  # fmt: skip
+    rows = [[i, 100 * i, 1.0 + i % 2, 0.1, 0.3, 0.5, 0.0, 0.1, ""] for i in range(1, 8)]
+    rows[4][-1] = 9.0  # a periodic evaluation: reported apart, not in the iteration
+    (run / "metrics.csv").write_text(
+        "\n".join([",".join(cols)] + [",".join(map(str, r)) for r in rows]) + "\n"
+    )
+    out = profile(run, skip=2)  # iterations 3..7: collect 2, 1, 2, 1, 2 s → median 2
+    assert out["iterations"] == 5 and out["collect_s"] == 2.0
+    assert math.isclose(out["iteration_s"], 2.0 + 0.1 + 0.3 + 0.5 + 0.0 + 0.1)
+    assert math.isclose(out["update_share"], 0.9 / 3.0)
+    assert math.isclose(out["steps_per_s"], 100 / 3.0) and out["periodic_eval_s"] == 9.0
