@@ -274,11 +274,7 @@ class TeacherConfig:
 # Values for fields that older runs' config.json lack, as those runs ran (``load_config``). Set
 # after the class: a string-annotated ClassVar is not recognised when the script runs as
 # ``__main__`` under another runner (``python -m cProfile``), and a dict field is refused.
-TeacherConfig.LEGACY_DEFAULTS = {
-    "normalize_inputs": False,
-    "std_decay_steps": 0,
-    "normalize_values": False,
-}
+TeacherConfig.LEGACY_DEFAULTS = {"normalize_inputs": False, "std_decay_steps": 0}
 
 PRESETS: dict[str, dict] = {
     "default": {},
