@@ -260,8 +260,8 @@ def write_report(
         probe_lines = [
             "## Command response (held commands, from the simulator state)",
             "",
-            f"Each probe command held {secs:g} s in {int(command_response[0].get('envs', 0)) or 'the'} "
-            f"envs (deterministic policy, no resampling); body-frame velocity of the floating base "
+            f"Each probe command held {secs:g} s in {int(command_response[0]['envs'])} envs "
+            f"(deterministic policy, no resampling); body-frame velocity of the floating base "
             f"averaged after {settle:g} s. **{probes_within_tolerance(command_response)} / "
             f"{len(command_response)} probes followed** on every axis.",
             "",

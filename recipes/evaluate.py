@@ -69,8 +69,8 @@ def main(argv: list[str] | None = None) -> Path:
         "--probe-seconds",
         type=float,
         default=8.0,
-        help="how long each held command of the command-response probe runs (s; the first 2 s "
-        "settle)",
+        help="how long each held command of the command-response probe runs (s; the first "
+        "min(2 s, half of it) settle)",
     )
     p.add_argument("--probe-envs", type=int, default=8, help="envs per held command")
     p.add_argument(

@@ -134,15 +134,17 @@ class PopArtOutput(nn.Module):
     its network regresses unit-scale numbers (van Hasselt et al. 2016, "PopArt").
 
     With per-step rewards of order 10 and γ = 0.99 the returns a value critic must output are
-    of order 10³; an MLP initialised around 0 and trained by Adam at lr 1e-3 needs thousands of
-    steps just to reach that level, and meanwhile its errors swamp the advantages. Here the
-    network's last linear layer only has to produce ``(V − μ) / σ``. :meth:`update` moves
+    of order 10³, far from where an MLP initialised around 0 starts; here the network's last
+    linear layer only has to produce ``(V − μ) / σ``. (On the legged teacher this was not what
+    limited learning — scaling every reward by 0.02 learned no faster:
+    ``benchmarks/results/teacher_default/diagnostics/README.md`` — so it is off there.) :meth:`update` moves
     ``(μ, σ)`` towards a batch of targets (exponential moving average of the first two
     moments, ``momentum``; the first update takes the batch's moments and leaves the network
     alone, so an untrained critic starts at V ≈ μ) and from then on rescales that last layer so
     that every output is *preserved exactly* across an update:
-    ``W' = W σ / σ'``, ``b' = (σ b + μ − μ') / σ'``. Use :meth:`normalize` on targets to
-    regress in the network's units (``ValueAndCostCriticLoss`` does when it finds one).
+    ``W' = W σ / σ'``, ``b' = (σ b + μ − μ') / σ'``. Regress in the network's units, i.e. on
+    ``(V − target) / σ`` (``ValueAndCostCriticLoss`` does when it finds one; :meth:`normalize`
+    gives the targets in those units).
 
     Args:
         module: the network; its last ``nn.Linear`` (with ``num_outputs`` outputs) is rescaled.
