@@ -163,10 +163,30 @@ class LocomotionConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise bad(name, f"must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**32):
+            raise bad("seed", f"must be an integer in [0, 2**32), got {self.seed!r}")
+        for name in ("k_tracking", "k_smoothness", "torque_scale", "init_noise"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise bad(name, f"must be a finite number ≥ 0, got {v!r}")
+        if self.k_torque is not None and not (
+            isinstance(self.k_torque, (int, float)) and math.isfinite(self.k_torque)
+            and self.k_torque >= 0
+        ):  # fmt: skip
+            raise bad("k_torque", f"must be None or a finite number ≥ 0, got {self.k_torque!r}")
         for name in ("command_vx", "command_vy", "command_wz", "com_height_ratio"):
-            lo, hi = getattr(self, name)
+            r = getattr(self, name)
+            if len(r) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in r):
+                raise bad(name, f"must be 2 finite numbers (low, high), got {r!r}")
+            lo, hi = r
             if not lo <= hi:
                 raise bad(name, f"range low > high: ({lo}, {hi})")
+        for name in ("max_joint_velocity", "height_scan_radius"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise bad(name, f"must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.terrain_n_stages, int) and self.terrain_n_stages >= 1):
+            raise bad("terrain_n_stages", f"must be an integer ≥ 1, got {self.terrain_n_stages!r}")
         if len(self.command_keep_prob) != 3 or not all(
             isinstance(p, (int, float)) and 0 <= p <= 1 for p in self.command_keep_prob
         ):
@@ -181,7 +201,7 @@ class LocomotionConfig:
             raise bad("task_kernel", f"must be 'numba' or 'numpy', got {self.task_kernel!r}")
         if self.tracking_kernel not in ("l2", "exp"):
             raise bad("tracking_kernel", f"must be 'l2' or 'exp', got {self.tracking_kernel!r}")
-        if self.nthread < 1:
+        if not (isinstance(self.nthread, int) and self.nthread >= 1):
             raise bad("nthread", f"must be ≥ 1, got {self.nthread}")
         from envs.terrain import TERRAINS
 
@@ -202,17 +222,18 @@ class LocomotionConfig:
             )
         if self.terrain_curriculum != "off" and self.terrain == "flat":
             raise bad("terrain_curriculum", "needs a generated terrain (terrain='mixed' or a type)")
-        if not 0 <= self.curriculum_threshold <= 1:
+        if not (isinstance(self.curriculum_threshold, (int, float))
+                and 0 <= self.curriculum_threshold <= 1):  # fmt: skip
             raise bad(
                 "curriculum_threshold", f"must lie in [0, 1], got {self.curriculum_threshold}"
             )
-        if self.curriculum_window < 1:
+        if not (isinstance(self.curriculum_window, int) and self.curriculum_window >= 1):
             raise bad("curriculum_window", f"must be ≥ 1, got {self.curriculum_window}")
         if not 0.01 <= self.terrain_resolution <= 0.5:
             raise bad(
                 "terrain_resolution", f"must lie in [0.01, 0.5] m, got {self.terrain_resolution}"
             )
-        if self.height_scan_points < 1:
+        if not (isinstance(self.height_scan_points, int) and self.height_scan_points >= 1):
             raise bad("height_scan_points", f"must be ≥ 1, got {self.height_scan_points}")
         if isinstance(self.randomization, dict):  # from a JSON config
             self.randomization = DomainRandomization(**self.randomization)

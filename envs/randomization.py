@@ -38,6 +38,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from torchrl_cmdp.checkpoint import register_dataclass
+
 __all__ = [
     "DomainRandomization",
     "RandomizationState",
@@ -161,6 +163,7 @@ class DomainRandomization:
         return self
 
 
+@register_dataclass
 @dataclass
 class RandomizationState:
     """The values each env currently uses (``[N, ...]`` arrays, nominal where a property is off)."""

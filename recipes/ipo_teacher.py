@@ -59,7 +59,17 @@ from torchrl_cmdp.objectives import (  # noqa: E402
     ValueAndCostCriticLoss,
 )
 from torchrl_cmdp.optim import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater  # noqa: E402
-from torchrl_cmdp.runs import Budget, MetricsLog, RunFolder, load_config, parse_config  # noqa: E402
+from torchrl_cmdp.runs import (  # noqa: E402
+    Budget,
+    GracefulStop,
+    MetricsLog,
+    NonFiniteGuard,
+    RunFolder,
+    check_fields,
+    load_config,
+    parse_config,
+    run_field_rules,
+)
 
 ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
 
@@ -213,7 +223,11 @@ class TeacherConfig:
     probe_settle_s: float = 2.0
     """The first seconds of each probe are left out of the reached velocity (s)."""
     checkpoint_every: int = 10
-    """Write ``checkpoints/latest.pt`` every this many iterations (and at the end)."""
+    """Write ``checkpoints/latest.pt`` every this many iterations (and at the end, and on
+    SIGINT / SIGTERM)."""
+    max_nonfinite_updates: int = 3
+    """An update that leaves a non-finite parameter or critic loss is rolled back and counted
+    (``nonfinite_updates`` in metrics.csv); this many in a row stop the run."""
     video: bool = True
     """Render one evaluation episode to ``video.mp4`` when a renderer is available."""
     video_seconds: float = 6.0
@@ -236,39 +250,99 @@ class TeacherConfig:
 
     def validate(self) -> TeacherConfig:
         """Refuses values outside their range with a ``ValueError`` naming the field."""
-
-        def bad(name: str, allowed: str) -> ValueError:
-            return ValueError(f"TeacherConfig.{name}: {allowed}, got {getattr(self, name)!r}")
-
-        if self.algorithm not in ALGORITHMS:
-            raise bad("algorithm", f"must be one of {ALGORITHMS}")
-        checks = {  # field: (predicate, allowed range)
-            "budget_minutes": (lambda v: v >= 0, "must be ≥ 0 (0 = no limit)"),
-            "budget_steps": (lambda v: v >= 0, "must be ≥ 0 (0 = no limit)"),
-            "num_envs": (lambda v: v >= 1, "must be ≥ 1"),
-            "steps_per_iteration": (lambda v: v >= 1, "must be ≥ 1"),
-            "gamma": (lambda v: 0 < v < 1, "must lie in (0, 1)"),
-            "lmbda": (lambda v: 0 <= v <= 1, "must lie in [0, 1]"),
-            "barrier_t": (lambda v: v > 0, "must be > 0"),
-            "alpha": (lambda v: v >= 0, "must be ≥ 0"),
-            "max_kl": (lambda v: v > 0, "must be > 0"),
-            "init_std": (lambda v: v > 0, "must be > 0"),
-            "min_std": (lambda v: v > 0, "must be > 0"),
-            "critic_epochs": (lambda v: v >= 1, "must be ≥ 1"),
-            "eval_envs": (lambda v: v >= 1, "must be ≥ 1"),
-            "eval_seconds": (lambda v: v > 0, "must be > 0"),
-            "probe_envs": (lambda v: v >= 1, "must be ≥ 1"),
-            "probe_seconds": (lambda v: v > 0, "must be > 0"),
+        pos, nonneg = (lambda v: v > 0, "must be > 0"), (lambda v: v >= 0, "must be ≥ 0")
+        at_least_1 = (lambda v: v >= 1, "must be an integer ≥ 1")
+        cells = (lambda v: all(isinstance(c, int) and c >= 1 for c in v),
+                 "must be layer widths, integers ≥ 1")  # fmt: skip
+        flags = ("stagger_episodes", "normalize_inputs", "normalize_values", "symmetry",
+                 "domain_randomization")  # fmt: skip
+        rules = {
+            **run_field_rules(self),
+            "algorithm": (str, lambda v: v in ALGORITHMS, f"must be one of {ALGORITHMS}"),
+            "gamma": (float, lambda v: 0 < v < 1, "must lie in (0, 1)"),
+            "lmbda": (float, lambda v: 0 <= v <= 1, "must lie in [0, 1]"),
+            "barrier_t": (float, *pos),
+            "alpha": (float, *nonneg),
+            "max_kl": (float, *pos),
+            "fvp_subsample": (float, lambda v: 0 < v <= 1, "must lie in (0, 1]"),
+            "cg_iters": (int, *at_least_1),
+            "ppo_epochs": (int, *at_least_1),
+            "ppo_minibatches": (
+                int,
+                lambda v: 1 <= v <= self.num_envs * self.steps_per_iteration,
+                "must lie in [1, num_envs × steps_per_iteration]",
+            ),  # fmt: skip
+            "policy_lr": (float, *pos),
+            "clip_epsilon": (float, *pos),
+            "critic_lr": (float, *pos),
+            "critic_epochs": (int, *at_least_1),
+            "critic_minibatch": (int, *at_least_1),
+            "init_std": (float, *pos),
+            "min_std": (float, *pos),
+            "std_decay_steps": (int, nonneg[0], "must be an integer ≥ 0 (0 = off)"),
+            "actor_cells": (tuple, *cells),
+            "critic_cells": (tuple, *cells),
+            "latent_dim": (int, *at_least_1),
+            "limits": (
+                dict,
+                lambda v: all(isinstance(k, str) for k in v),
+                "must map names to limits",
+            ),
+            "eval_every_minutes": (float, nonneg[0], "must be ≥ 0 (0 = never)"),
+            "probe_envs": (int, *at_least_1),
+            "probe_seconds": (float, *pos),
             "probe_settle_s": (
+                float,
                 lambda v: 0 <= v < self.probe_seconds,
                 f"must lie in [0, probe_seconds = {self.probe_seconds})",
-            ),
+            ),  # fmt: skip
+            "max_nonfinite_updates": (int, *at_least_1),
+            "video_seconds": (float, *pos),
+            "symmetry_samples": (int, nonneg[0], "must be an integer ≥ 0 (0 = all states)"),
+            "init_from": (
+                str,
+                lambda v: not v or (Path(v) / "checkpoints" / "latest.pt").is_file(),
+                "must be empty or a run folder with checkpoints/latest.pt",
+            ),  # fmt: skip
+            "preset": (str, lambda v: v in PRESETS, f"must be one of {sorted(PRESETS)}"),
+            **{f: (bool, None, "must be true or false") for f in flags},
         }
-        for name, (ok, allowed) in checks.items():
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and ok(v)):
-                raise bad(name, allowed)
+        check_fields(self, rules)
+        try:  # the env's own fields (robot, rewards, commands, terrain) by its own rules
+            self.env_config().validate()
+            for k, v in self.limits.items():
+                if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                    raise ValueError(f"limits: {k}={v!r} must be a finite number")
+            envs.paper_constraints(self.robot, **self.limits)
+        except (ValueError, TypeError, KeyError) as err:
+            text = str(err).strip("'\"")
+            raise ValueError(f"TeacherConfig.{text.removeprefix('LocomotionConfig.')}") from None
         return self
+
+    def env_config(self, num_envs: int | None = None, seed: int | None = None):
+        """The :class:`envs.LocomotionConfig` of this run's training env."""
+        flat = self.terrain == "flat"
+        return envs.LocomotionConfig(
+            robot=self.robot,
+            num_envs=self.num_envs if num_envs is None else num_envs,
+            seed=self.seed if seed is None else seed,
+            decimation=self.decimation,
+            tracking_kernel=self.tracking_kernel,
+            k_tracking=self.k_tracking,
+            k_smoothness=self.k_smoothness,
+            torque_scale=self.torque_scale,
+            command_vx=tuple(self.command_vx),
+            command_vy=tuple(self.command_vy),
+            command_wz=tuple(self.command_wz),
+            command_keep_prob=tuple(self.command_keep_prob),
+            terrain=self.terrain,
+            terrain_curriculum="off" if flat else self.terrain_curriculum,
+            curriculum_threshold=self.curriculum_threshold,
+            curriculum_window=self.curriculum_window,
+            randomization=envs.DomainRandomization.paper()
+            if self.domain_randomization
+            else envs.DomainRandomization(),
+        )
 
 
 # Values for fields that older runs' config.json lack, as those runs ran (``load_config``). Set
@@ -303,27 +377,7 @@ PRESETS: dict[str, dict] = {
 # ----------------------------------------------------------------------------- building blocks
 def make_env(cfg: TeacherConfig, num_envs: int, seed: int) -> TransformedEnv:
     """The task with the paper's cost transform (costs [N, 10] under ``("next", "cost")``)."""
-    base = envs.LeggedLocomotion(
-        robot=cfg.robot,
-        num_envs=num_envs,
-        seed=seed,
-        decimation=cfg.decimation,
-        tracking_kernel=cfg.tracking_kernel,
-        k_tracking=cfg.k_tracking,
-        k_smoothness=cfg.k_smoothness,
-        torque_scale=cfg.torque_scale,
-        command_vx=tuple(cfg.command_vx),
-        command_vy=tuple(cfg.command_vy),
-        command_wz=tuple(cfg.command_wz),
-        command_keep_prob=tuple(cfg.command_keep_prob),
-        terrain=cfg.terrain,
-        terrain_curriculum="off" if cfg.terrain == "flat" else cfg.terrain_curriculum,
-        curriculum_threshold=cfg.curriculum_threshold,
-        curriculum_window=cfg.curriculum_window,
-        randomization=envs.DomainRandomization.paper()
-        if cfg.domain_randomization
-        else envs.DomainRandomization(),
-    )
+    base = envs.LeggedLocomotion(cfg.env_config(num_envs, seed))
     return TransformedEnv(base, envs.paper_cost_transform(base, **cfg.limits))
 
 
@@ -534,15 +588,22 @@ def main(argv: list[str] | None = None) -> Path:
                                seed=cfg.seed + 1000, limits=cfg.limits, symmetry=symmetry,
                                terrain_curriculum_state=reached)  # fmt: skip
 
+    # an update that leaves NaN/inf behind is undone (the batch is dropped) and counted
+    guard = NonFiniteGuard(
+        {"actor": actor, "value": value, "cost_value": cost_value, "loss": loss,
+         "critic_opt": critic_opt, "policy_opt": policy_opt},
+        max_in_a_row=cfg.max_nonfinite_updates,
+    )  # fmt: skip
     budget = Budget(cfg.budget_minutes, cfg.budget_steps)
     bar = budget.progress_bar(elapsed, steps)
     tqdm.write(constraint_line(constraints, None, header=True))
+    stop = GracefulStop().install()  # SIGINT / SIGTERM: finish the iteration, checkpoint, exit
     next_eval = (
         (elapsed // (60 * cfg.eval_every_minutes) + 1) * 60 * cfg.eval_every_minutes
         if cfg.eval_every_minutes > 0
         else float("inf")
     )
-    while not budget.reached(elapsed, steps):
+    while not budget.reached(elapsed, steps) and not stop.requested:
         t0 = time.perf_counter()
         std = scheduled_std(cfg, steps)
         if std is not None:  # set before collecting: the batch's policy is the one updated
@@ -556,13 +617,23 @@ def main(argv: list[str] | None = None) -> Path:
         if cfg.normalize_values:  # towards this batch's targets; V(s) itself is unchanged
             value.module.update(batch[critic_loss.tensor_keys.value_target])
         t_gae = time.perf_counter()
+        guard.snapshot()
         info = updater.step(batch)
         if isinstance(loss, PPOLagLoss):
             loss.update_multipliers(batch)
         t_policy = time.perf_counter()
         critic_total = fit_critics(critic_loss, critic_opt, batch, cfg)
         t_critic = time.perf_counter()
-        if cfg.normalize_inputs:  # after the update, so each batch is judged by its own policy
+        try:
+            finite = guard.check(critic_loss=critic_total)
+        except FloatingPointError as err:
+            checkpoint()  # the last finite networks, for a look or a resume with other settings
+            raise SystemExit(
+                f"error: iteration {it + 1}: {err} Checkpoint: {run.checkpoint}"
+            ) from None
+        if not finite:
+            tqdm.write(f"{it + 1:>5} update rolled back: non-finite {guard.last_reason}")
+        elif cfg.normalize_inputs:  # after the update, so each batch is judged by its own policy
             x = torch.cat([batch["observation"], batch["privileged"]], dim=-1)
             update_running_normalizers(actor, value, cost_value, x=x)
         t2 = time.perf_counter()
@@ -596,6 +667,7 @@ def main(argv: list[str] | None = None) -> Path:
             "critic_loss": critic_total,
             "episodes_done": float(nxt["done"].sum()),
             "falls": float(nxt["terminated"].sum()),
+            "nonfinite_updates": guard.total,
             **{f"opt/{k}": v for k, v in info.items() if isinstance(v, float)},
         }
         if core.curriculum is not None:  # the curriculum state over training (plots/curriculum.png)
@@ -634,6 +706,9 @@ def main(argv: list[str] | None = None) -> Path:
             checkpoint()
     bar.close()
     checkpoint()
+    stop.uninstall()
+    if stop.requested:
+        stop.exit(f"python recipes/ipo_teacher.py --resume {run.path}")
 
     # --- final deterministic evaluation → report card, plots, video
     final = evaluate()

@@ -39,7 +39,17 @@ from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.modules import StudentActor  # noqa: E402
-from torchrl_cmdp.runs import Budget, MetricsLog, RunFolder, load_config, parse_config  # noqa: E402
+from torchrl_cmdp.runs import (  # noqa: E402
+    Budget,
+    GracefulStop,
+    MetricsLog,
+    NonFiniteGuard,
+    RunFolder,
+    check_fields,
+    load_config,
+    parse_config,
+    run_field_rules,
+)
 
 
 @dataclass
@@ -86,6 +96,33 @@ class StudentConfig:
     """Run folder name; empty: ``student_<robot>_s<seed>_<date>``."""
     preset: str = "default"
     """``default`` or ``smoke``."""
+    max_nonfinite_updates: int = 3
+    """A minibatch step that leaves a non-finite parameter or loss is rolled back and counted
+    (``nonfinite_updates`` in metrics.csv); this many in a row stop the run."""
+
+    def validate(self) -> StudentConfig:
+        """Refuses values outside their range with a ``ValueError`` naming the field."""
+        one = (lambda v: v >= 1, "must be an integer ≥ 1")
+        teacher = (
+            lambda v: bool(v) and (Path(v) / "checkpoints" / "latest.pt").is_file()
+            and (Path(v) / "config.json").is_file(),
+            "must be a teacher run folder with config.json and checkpoints/latest.pt "
+            "(student.py TEACHER_RUN)",
+        )  # fmt: skip
+        check_fields(self, {
+            **run_field_rules(self),
+            "teacher_run": (str, *teacher),
+            "epochs": (int, *one),
+            "num_minibatches": (int, lambda v: 1 <= v <= self.num_envs,
+                                "must lie in [1, num_envs]"),
+            "lr": (float, lambda v: v > 0, "must be > 0"),
+            "latent_weight": (float, lambda v: v >= 0, "must be ≥ 0"),
+            "beta_iterations": (int, lambda v: v >= 0, "must be an integer ≥ 0"),
+            "hidden_size": (int, *one),
+            "max_nonfinite_updates": (int, *one),
+            "preset": (str, lambda v: v in PRESETS, f"must be one of {sorted(PRESETS)}"),
+        })  # fmt: skip
+        return self
 
 
 PRESETS: dict[str, dict] = {
@@ -164,8 +201,6 @@ def main(argv: list[str] | None = None) -> Path:
     if argv and not argv[0].startswith("-"):  # positional TEACHER_RUN
         argv = ["--teacher-run", argv[0], *argv[1:]]
     cfg, resume = parse_config(StudentConfig, PRESETS, argv, description=__doc__)
-    if not cfg.teacher_run:
-        raise SystemExit("usage: student.py TEACHER_RUN [flags] (the teacher's run folder)")
     tcfg, teacher = load_teacher(Path(cfg.teacher_run))
     run = RunFolder.open(cfg, resume, default_name=f"student_{tcfg.robot}_s{cfg.seed}")
     torch.manual_seed(cfg.seed)
@@ -205,10 +240,13 @@ def main(argv: list[str] | None = None) -> Path:
         )  # fmt: skip
 
     budget = Budget(cfg.budget_minutes, cfg.budget_steps)
+    # a minibatch step that leaves NaN/inf behind is undone and counted
+    guard = NonFiniteGuard({"student": student, "opt": opt}, max_in_a_row=cfg.max_nonfinite_updates)
 
     frames = cfg.num_envs * cfg.steps_per_iteration
     bar = budget.progress_bar(elapsed, steps)
-    while not budget.reached(elapsed, steps):
+    stop = GracefulStop().install()  # SIGINT / SIGTERM: finish the iteration, checkpoint, exit
+    while not budget.reached(elapsed, steps) and not stop.requested:
         t0 = time.perf_counter()
         beta = max(0.0, 1.0 - it / max(1, cfg.beta_iterations))
         batch, td = collect(env, student, teacher, td, cfg.steps_per_iteration, beta, gen)
@@ -219,10 +257,17 @@ def main(argv: list[str] | None = None) -> Path:
                 total_loss, a_loss, l_loss = distillation_loss(
                     student, batch[idx], cfg.latent_weight
                 )
+                guard.snapshot()
                 opt.zero_grad()
                 total_loss.backward()
                 torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
                 opt.step()
+                try:
+                    guard.check(loss=float(total_loss))
+                except FloatingPointError as err:
+                    checkpoint()
+                    raise SystemExit(f"error: iteration {it + 1}: {err} Checkpoint: "
+                                     f"{run.checkpoint}") from None  # fmt: skip
         t2 = time.perf_counter()
         it, steps, elapsed = it + 1, steps + frames, elapsed + (t2 - t0)
         nxt = batch["next"]
@@ -236,6 +281,7 @@ def main(argv: list[str] | None = None) -> Path:
             **{f"reward/{k}": float(nxt["reward_terms", k].mean()) for k in ("tracking", "torque", "smoothness")},
             **{f"cost/{n}": c for n, c in zip(constraints.names, cost.tolist())},
             "falls": float(nxt["terminated"].sum()),
+            "nonfinite_updates": guard.total,
         }  # fmt: skip
         metrics.append(row)
         budget.advance(bar, elapsed, steps)
@@ -245,6 +291,9 @@ def main(argv: list[str] | None = None) -> Path:
             checkpoint()
     bar.close()
     checkpoint()
+    stop.uninstall()
+    if stop.requested:
+        stop.exit(f"python recipes/student.py --resume {run.path}")
 
     torch.set_num_threads(1)
     extra = lambda: [InitTracker(), student.make_tensordict_primer()]  # noqa: E731

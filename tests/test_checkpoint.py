@@ -171,3 +171,180 @@ def test_budget_ends_at_the_first_limit_reached():
     assert Budget(0, 100).reached(1e9, 99) is False  # no time limit
     with pytest.raises(ValueError, match="budget_minutes"):
         Budget(0, 0)
+
+
+# ----------------------------------------------------------------------------- loading runs no code
+class _Payload:
+    """Unpickling this creates a folder: the side effect a safe loader must never cause."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (os.makedirs, (self.marker,))
+
+
+@pytest.mark.parametrize("fmt", ["torchrl_cmdp.checkpoint/2", "torchrl_cmdp.checkpoint/1"])
+def test_a_pickle_payload_is_refused_and_never_runs(tmp_path, fmt):
+    import numpy as np
+
+    marker = tmp_path / "payload_ran"
+    path = tmp_path / "evil.pt"
+    state = {"iteration": 1, "arr": np.arange(3), "hook": _Payload(marker)}
+    torch.save({"format": fmt, "state": state}, path)
+    with pytest.raises(CheckpointError, match="refused.*could run code") as err:
+        load_checkpoint(path)
+    assert "posix.makedirs" in str(err.value) or "os.makedirs" in str(err.value)
+    assert not marker.exists(), "loading ran the payload"
+    # the payload is live: the unsafe loader torch warns about would have run it
+    torch.load(path, weights_only=False)
+    assert marker.exists()
+
+
+def test_format_2_holds_only_plain_types_and_rebuilds_numpy_tensordict_and_dataclasses(tmp_path):
+    import subprocess
+    import sys
+
+    import numpy as np
+    from tensordict import TensorDict
+
+    from envs.randomization import RandomizationState
+
+    rng = np.random.default_rng(3)
+    np.random.seed(5)
+    arrays = {"f64": rng.normal(size=(2, 3)), "u32": np.arange(6, dtype=np.uint32),
+              "bool": np.array([True, False]), "empty": np.zeros((0, 4))}  # fmt: skip
+    carrier = TensorDict(
+        {"obs": torch.randn(4, 2), "next": TensorDict({"r": torch.ones(4, 3)}, [4, 3])}, [4]
+    )
+    dr = RandomizationState(*[rng.normal(size=(2, 1)) for _ in range(8)], extra={"k": 1})
+    state = {"arrays": arrays, "scalar": np.float64(2.5), "np_rng": np.random.get_state(),
+             "gen": rng.bit_generator.state, "carrier": carrier, "dr": dr}  # fmt: skip
+    path = save_checkpoint(tmp_path / "c.pt", state)
+    # a process that imports nothing of ours reads the file with torch's weights-only loader
+    code = f"import torch; torch.load({str(path)!r}, weights_only=True); print('plain')"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "plain", out.stderr[-2000:]
+    back = load_checkpoint(path)
+    for k, a in arrays.items():
+        assert back["arrays"][k].dtype == a.dtype and np.array_equal(back["arrays"][k], a), k
+    assert back["scalar"] == 2.5 and isinstance(back["scalar"], float)
+    name, key, *rest = back["np_rng"]
+    assert name == "MT19937" and np.array_equal(key, state["np_rng"][1])
+    np.random.set_state(back["np_rng"])  # accepted as numpy's own state tuple
+    g = np.random.default_rng()
+    g.bit_generator.state = back["gen"]
+    assert g.normal() == rng.normal()  # the generator continues where it was saved
+    assert back["carrier"].batch_size == torch.Size([4])
+    assert back["carrier"]["next"].batch_size == torch.Size([4, 3])
+    torch.testing.assert_close(back["carrier"]["obs"], carrier["obs"])
+    assert isinstance(back["dr"], RandomizationState) and back["dr"].extra == {"k": 1}
+    assert np.array_equal(back["dr"].kp, dr.kp)
+
+
+def test_a_value_a_checkpoint_cannot_hold_is_refused_at_save_naming_the_entry(tmp_path):
+    class Opaque:
+        pass
+
+    with pytest.raises(TypeError, match=r"state\['opt'\]\['hook'\] is a Opaque"):
+        save_checkpoint(tmp_path / "c.pt", {"opt": {"hook": Opaque()}})
+    assert not (tmp_path / "c.pt").exists()
+
+
+def test_a_format_1_file_loads_with_a_notice_and_upgrade_rewrites_it(tmp_path, capsys):
+    import numpy as np
+
+    from torchrl_cmdp.checkpoint import FORMAT, _main
+
+    path = tmp_path / "old.pt"
+    torch.save({"format": "torchrl_cmdp.checkpoint/1", "state": {"q": np.arange(3.0)}}, path)
+    back = load_checkpoint(path)
+    assert back["q"].tolist() == [0.0, 1.0, 2.0]
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "checkpoint/1" in err and "upgrade" in err
+    assert _main(["upgrade", str(path)]) == 0
+    assert torch.load(path, weights_only=True)["format"] == FORMAT
+    capsys.readouterr()
+    assert load_checkpoint(path)["q"].tolist() == [0.0, 1.0, 2.0]
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("fail_at", ["fsync", "replace"])
+def test_a_write_that_fails_keeps_the_previous_checkpoint_and_says_so(
+    tmp_path, monkeypatch, fail_at
+):
+    import errno
+
+    path = save_checkpoint(tmp_path / "c.pt", {"iteration": 1})
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, fail_at, full)
+    with pytest.raises(CheckpointError, match="No space left on device.*previous checkpoint"):
+        save_checkpoint(path, {"iteration": 2})
+    monkeypatch.undo()
+    assert load_checkpoint(path)["iteration"] == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["c.pt"], "temporary file left behind"
+
+
+# ----------------------------------------------------------------------------- runs: lock, signals, NaN
+def test_the_run_folder_lock_refuses_a_second_writer(tmp_path):
+    from torchrl_cmdp.runs import RunLockedError
+
+    cfg = _Cfg()
+    cfg.output_dir, cfg.run_name = str(tmp_path), "r"  # type: ignore[attr-defined]
+    first = RunFolder.open(cfg, None, default_name="r")
+    with pytest.raises(
+        RunLockedError, match=rf"being written by another process \(pid {os.getpid()}\)"
+    ):
+        RunFolder(first.path).lock()
+    first.unlock()
+    second = RunFolder(first.path)
+    second.lock()  # free again once the first writer let go
+    second.unlock()
+
+
+def test_graceful_stop_turns_the_first_signal_into_a_request_and_the_second_into_an_exit():
+    import signal
+
+    from torchrl_cmdp.runs import GracefulStop
+
+    before = signal.getsignal(signal.SIGTERM)
+    with GracefulStop() as stop:
+        assert not stop.requested
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.requested and stop.signum == signal.SIGTERM and stop.exit_code == 143
+        with pytest.raises(SystemExit) as err:
+            os.kill(os.getpid(), signal.SIGINT)
+        assert err.value.code == 128 + signal.SIGINT
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_non_finite_guard_restores_networks_and_optimiser_and_stops_after_a_streak():
+    from torchrl_cmdp.runs import NonFiniteGuard
+
+    net = torch.nn.Linear(3, 2)
+    opt = torch.optim.Adam(net.parameters(), lr=0.1)
+    net(torch.randn(5, 3)).sum().backward()
+    opt.step()  # a non-empty optimiser state
+    guard = NonFiniteGuard({"net": net, "opt": opt, "absent": None}, max_in_a_row=2)
+    guard.snapshot()
+    w, m = net.weight.detach().clone(), opt.state[net.weight]["exp_avg"].clone()
+    net(torch.randn(5, 3)).sum().backward()
+    opt.step()
+    assert guard.check(critic_loss=1.0)  # finite: kept
+    assert not torch.equal(net.weight, w)
+    guard.snapshot()
+    w, m = net.weight.detach().clone(), opt.state[net.weight]["exp_avg"].clone()
+    with torch.no_grad():
+        net.bias[1] = float("inf")
+    opt.state[net.weight]["exp_avg"].add_(1.0)
+    assert not guard.check(critic_loss=1.0)
+    assert torch.equal(net.weight, w) and torch.isfinite(net.bias).all()
+    assert torch.equal(opt.state[net.weight]["exp_avg"], m)
+    assert guard.total == 1 and "net.bias" in guard.last_reason
+    guard.snapshot()
+    with pytest.raises(FloatingPointError, match="2 updates in a row.*loss critic_loss"):
+        guard.check(critic_loss=float("nan"))
+    assert guard.total == 2

@@ -221,3 +221,108 @@ def test_std_schedule_and_trust_region_follow_the_env_steps(reference_run):
     rows = _rows(reference_run)
     assert [float(r["action_std"]) for r in rows] == pytest.approx(std, rel=1e-5)
     assert [float(r["max_kl"]) for r in rows] == pytest.approx(kl, rel=1e-5)
+
+
+def _wait_for_rows(proc, run: Path, n: int, timeout: float = 300) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if (run / "metrics.csv").exists() and len(_rows(run)) >= n:
+            return
+        time.sleep(0.02)
+    assert proc.poll() is None, "the smoke run finished before the signal"
+
+
+def test_sigterm_checkpoints_and_resume_equals_the_uninterrupted_run(reference_run, tmp_path):
+    from torchrl_cmdp.checkpoint import load_checkpoint
+    from torchrl_cmdp.runs import RunFolder
+
+    run = tmp_path / "stopped"
+    proc = subprocess.Popen(_cmd("--output-dir", str(tmp_path), "--run-name", "stopped"),
+                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    _wait_for_rows(proc, run, 3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert f"--resume {run}" in err and "SIGTERM" in err
+    done = len(_rows(run))
+    assert 3 <= done < 6 and not (run / "eval.json").exists()
+    # the iteration that was running finished and is in the checkpoint (not the every-2 one)
+    assert load_checkpoint(run / "checkpoints" / "latest.pt")["iteration"] == done
+    # while another process writes the run, a resume is refused in one line
+    holder = RunFolder(run)
+    holder.lock()
+    res = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run)], env=_env(),
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    holder.unlock()
+    assert res.returncode != 0
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "being written by another process" in lines[0], res.stderr[-1000:]
+    res = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run)], env=_env(),
+                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    _assert_same_metrics(reference_run, run)
+
+
+def _corrupting_optimiser(monkeypatch, corrupt_calls):
+    """Patches the recipe's make_optimiser: after the policy step of the given calls (1-based),
+    one actor weight becomes NaN. Returns (module, record of actor states before each call)."""
+    import copy
+
+    import torch
+
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import ipo_teacher
+
+    real, seen = ipo_teacher.make_optimiser, []
+
+    def patched(cfg, actor, *rest):
+        loss, updater, symmetry = real(cfg, actor, *rest)
+        step = updater.step
+
+        def corrupted(batch):
+            seen.append(copy.deepcopy(actor.state_dict()))
+            info = step(batch)
+            if len(seen) in corrupt_calls:
+                with torch.no_grad():
+                    next(actor.parameters()).view(-1)[0] = float("nan")
+            return info
+
+        updater.step = corrupted
+        return loss, updater, symmetry
+
+    monkeypatch.setattr(ipo_teacher, "make_optimiser", patched)
+    return ipo_teacher, seen
+
+
+def test_a_nan_injected_into_the_actor_is_rolled_back_and_counted(tmp_path, monkeypatch):
+    import torch
+
+    recipe, seen = _corrupting_optimiser(monkeypatch, {3})
+    run = recipe.main(["--preset", "smoke", "--video", "false", "--output-dir", str(tmp_path),
+                       "--run-name", "nan"])  # fmt: skip
+    counts = [float(r["nonfinite_updates"]) for r in _rows(run)]
+    assert counts == [0, 0, 1, 1, 1, 1]
+    # the 4th update started from exactly the parameters the 3rd started from (but the std,
+    # which the smoke preset's schedule sets before each collection)
+    for k, v in seen[2].items():
+        assert "state_independent_scale" in k or torch.equal(seen[3][k], v), k
+    from torchrl_cmdp.checkpoint import load_checkpoint
+
+    actor = load_checkpoint(run / "checkpoints" / "latest.pt")["actor"]
+    assert all(torch.isfinite(v).all() for v in actor.values() if v.is_floating_point())
+
+
+def test_non_finite_updates_in_a_row_stop_the_run_with_the_last_finite_checkpoint(
+    tmp_path, monkeypatch
+):
+    import torch
+
+    recipe, _ = _corrupting_optimiser(monkeypatch, {2, 3, 4, 5, 6})
+    with pytest.raises(SystemExit, match="iteration 3: 2 updates in a row left non-finite"):
+        recipe.main(["--preset", "smoke", "--video", "false", "--output-dir", str(tmp_path),
+                     "--run-name", "nan", "--max-nonfinite-updates", "2"])  # fmt: skip
+    from torchrl_cmdp.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(tmp_path / "nan" / "checkpoints" / "latest.pt")
+    assert all(torch.isfinite(v).all() for v in ck["actor"].values() if v.is_floating_point())

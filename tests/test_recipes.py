@@ -49,7 +49,7 @@ def test_every_recipe_help_lists_its_flags():
 def test_teacher_config_errors_are_one_line_naming_the_field(tmp_path):
     cases = {
         ("--budget-minutes", "-3"): "TeacherConfig.budget_minutes: must be ≥ 0",
-        ("--probe-envs", "0"): "TeacherConfig.probe_envs: must be ≥ 1",
+        ("--probe-envs", "0"): "TeacherConfig.probe_envs: must be an integer ≥ 1",
         ("--probe-seconds", "2", "--probe-settle-s", "2"): "TeacherConfig.probe_settle_s",
         ("--probe-seconds", "nan"): "TeacherConfig.probe_seconds: must be > 0",
         ("--gamma", "1.0"): "TeacherConfig.gamma: must lie in (0, 1)",

@@ -34,6 +34,9 @@ import io
 import json
 import math
 import os
+import signal
+import sys
+import threading
 import time
 import typing
 from collections.abc import Mapping, Sequence
@@ -42,7 +45,18 @@ from typing import Any
 
 from torchrl_cmdp.checkpoint import run_metadata
 
-__all__ = ["Budget", "MetricsLog", "RunFolder", "field_docs", "load_config", "parse_config"]
+__all__ = [
+    "Budget",
+    "GracefulStop",
+    "MetricsLog",
+    "NonFiniteGuard",
+    "RunFolder",
+    "RunLockedError",
+    "check_fields",
+    "field_docs",
+    "load_config",
+    "parse_config",
+]
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -65,6 +79,56 @@ def field_docs(cls) -> dict[str, str]:
         ):
             docs[a.target.id] = " ".join(b.value.value.split())
     return docs
+
+
+def check_fields(config, rules: Mapping[str, tuple[type, Any, str]]) -> None:
+    """Raises ``ValueError("<Class>.<field>: <allowed>, got <value>")`` for the first field of
+    ``config`` whose value is not of its kind (``bool``, ``int``, ``float`` — finite —, ``str``,
+    or a ``tuple``) or fails its predicate. ``rules``: field → ``(kind, predicate | None,
+    allowed range in words)``."""
+    cls = type(config).__name__
+    for name, (kind, ok, allowed) in rules.items():
+        v = getattr(config, name)
+        if kind is bool:
+            typed = isinstance(v, bool)
+        elif kind is int:
+            typed = isinstance(v, int) and not isinstance(v, bool)
+        elif kind is float:
+            typed = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        else:
+            typed = isinstance(v, kind)
+        if not typed or (ok is not None and not ok(v)):
+            raise ValueError(f"{cls}.{name}: {allowed}, got {v!r}")
+
+
+def run_field_rules(config) -> dict[str, tuple[type, Any, str]]:
+    """:func:`check_fields` rules of the fields every recipe config shares (those it has): seed,
+    budgets, run folder, checkpoints, threads, video."""
+    one = (lambda v: v >= 1, "must be an integer ≥ 1")
+    rules: dict[str, tuple[type, Any, str]] = {
+        "seed": (int, lambda v: 0 <= v < 2**32, "must be an integer in [0, 2**32)"),
+        "budget_minutes": (float, lambda v: v >= 0, "must be ≥ 0 (0 = no limit)"),
+        "budget_steps": (int, lambda v: v >= 0, "must be an integer ≥ 0 (0 = no limit)"),
+        "num_envs": (int, *one),
+        "steps_per_iteration": (int, *one),
+        "checkpoint_every": (int, *one),
+        "update_threads": (int, *one),
+        "eval_envs": (int, *one),
+        "eval_seconds": (float, lambda v: v > 0, "must be > 0"),
+        "video": (bool, None, "must be true or false"),
+        "output_dir": (str, bool, "must be a folder name"),
+        "run_name": (
+            str,
+            lambda v: "/" not in v and v not in (".", ".."),
+            "must be a folder name without '/'",
+        ),  # fmt: skip
+    }
+    rules = {k: r for k, r in rules.items() if hasattr(config, k)}
+    check_budget = hasattr(config, "budget_minutes") and hasattr(config, "budget_steps")
+    if check_budget and config.budget_minutes == 0 and config.budget_steps == 0:
+        rules["budget_minutes"] = (float, lambda v: False,
+                                   "and budget_steps are both 0; give one of them > 0")  # fmt: skip
+    return rules
 
 
 def _parse_limit(text: str) -> tuple[str, float]:
@@ -206,6 +270,35 @@ class RunFolder:
         self.path = Path(path)
         self.checkpoint = self.path / "checkpoints" / "latest.pt"
         self.plots = self.path / "plots"
+        self._lock_fd: int | None = None
+
+    def lock(self) -> None:
+        """Takes the folder's writer lock (``.lock``, an ``flock`` the OS drops when the process
+        ends, however it ends); raises :class:`RunLockedError` while another process holds it."""
+        if self._lock_fd is not None:
+            return
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no lock
+            return
+        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise RunLockedError(
+                f"{self.path} is being written by another process (pid {holder}); stop it "
+                "first, or give this run another --run-name."
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._lock_fd = fd
+
+    def unlock(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # closing the descriptor releases the flock
+            self._lock_fd = None
 
     @classmethod
     def open(cls, config, resume: Path | None, *, default_name: str) -> RunFolder:
@@ -220,6 +313,7 @@ class RunFolder:
                     f"--resume {resume}: no checkpoint at {run.checkpoint} (the run was killed before its "
                     "first checkpoint; start it again)."
                 )
+            run.lock()
             return run
         name = getattr(config, "run_name", "") or f"{default_name}_{time.strftime('%Y%m%d-%H%M%S')}"
         run = cls(Path(getattr(config, "output_dir", "runs")) / name)
@@ -228,6 +322,7 @@ class RunFolder:
                 f"{run.path} already holds a run; use --resume {run.path} or another name."
             )
         (run.path / "checkpoints").mkdir(parents=True, exist_ok=True)
+        run.lock()
         run.plots.mkdir(exist_ok=True)
         meta = run_metadata()
         meta["seed"] = getattr(config, "seed", None)
@@ -237,6 +332,138 @@ class RunFolder:
             json.dumps({"config": dataclasses.asdict(config), **meta}, indent=2),
         )
         return run
+
+
+class RunLockedError(FileExistsError):
+    """Another process holds the run folder's writer lock."""
+
+
+class GracefulStop:
+    """SIGINT / SIGTERM as a request the training loop polls between iterations.
+
+    The first signal sets :attr:`signum` (the loop then checkpoints, says how to resume and exits
+    with ``128 + signum``: 130 for Ctrl-C, 143 for a scheduler's SIGTERM); a second one exits at
+    once with that code. Outside the main thread (where handlers cannot be installed) it does
+    nothing.
+
+    Example:
+        >>> with GracefulStop() as stop:
+        ...     while not stop.requested:
+        ...         break  # one training iteration per pass
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + int(self.signum or 0)
+
+    def exit(self, resume_command: str) -> typing.NoReturn:
+        """Says how to resume and exits with :attr:`exit_code` (call after the checkpoint)."""
+        name = signal.Signals(self.signum).name if self.signum else "stop"
+        print(f"stopped by {name}; the checkpoint is written. Resume: {resume_command}",
+              file=sys.stderr, flush=True)  # fmt: skip
+        raise SystemExit(self.exit_code)
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None:
+            raise SystemExit(128 + signum)
+        self.signum = signum
+        print(
+            f"\n{signal.Signals(signum).name}: stopping after this iteration and writing a "
+            "checkpoint (send it again to exit at once).",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def install(self) -> GracefulStop:
+        """Installs the handlers (the previous ones come back with :meth:`uninstall`)."""
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def uninstall(self) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+        self._previous.clear()
+
+    def __enter__(self) -> GracefulStop:
+        return self.install()
+
+    def __exit__(self, *exc) -> None:
+        self.uninstall()
+
+
+class NonFiniteGuard:
+    """Rolls an update back when it leaves a non-finite parameter (or loss) behind.
+
+    :meth:`snapshot` copies the ``state_dict`` of every module and optimiser before an update;
+    :meth:`check` after it returns ``True`` if all is finite, else restores the copies, counts the
+    event and returns ``False``; after ``max_in_a_row`` rolled-back updates in a row it raises
+    ``FloatingPointError`` naming what went non-finite (training never continues on NaN).
+
+    Example:
+        >>> import torch
+        >>> net = torch.nn.Linear(2, 1)
+        >>> guard = NonFiniteGuard({"net": net}, max_in_a_row=3)
+        >>> guard.snapshot()
+        >>> with torch.no_grad():
+        ...     _ = net.weight.fill_(float("nan"))
+        >>> guard.check(), bool(torch.isfinite(net.weight).all()), guard.total
+        (False, True, 1)
+    """
+
+    def __init__(self, objects: Mapping[str, Any], *, max_in_a_row: int = 3) -> None:
+        if max_in_a_row < 1:
+            raise ValueError(f"NonFiniteGuard: max_in_a_row must be ≥ 1, got {max_in_a_row}")
+        self.objects = {k: v for k, v in objects.items() if v is not None}
+        self.max_in_a_row = max_in_a_row
+        self.total = 0
+        self.in_a_row = 0
+        self.last_reason = ""
+        self._saved: dict[str, Any] = {}
+
+    def snapshot(self) -> None:
+        import copy
+
+        self._saved = {k: copy.deepcopy(o.state_dict()) for k, o in self.objects.items()}
+
+    def _non_finite(self, losses: Mapping[str, float]) -> list[str]:
+        import torch
+
+        bad = [f"loss {k}" for k, v in losses.items() if not math.isfinite(float(v))]
+        for k, o in self.objects.items():
+            if isinstance(o, torch.nn.Module):
+                bad += [
+                    f"{k}.{n}" for n, p in o.named_parameters() if not bool(torch.isfinite(p).all())
+                ]
+        return bad
+
+    def check(self, **losses: float) -> bool:
+        bad = self._non_finite(losses)
+        if not bad:
+            self.in_a_row = 0
+            return True
+        for k, o in self.objects.items():
+            o.load_state_dict(self._saved[k])
+        self.total += 1
+        self.in_a_row += 1
+        self.last_reason = ", ".join(bad[:4]) + (f" (+{len(bad) - 4} more)" if len(bad) > 4 else "")
+        if self.in_a_row >= self.max_in_a_row:
+            raise FloatingPointError(
+                f"{self.in_a_row} updates in a row left non-finite values ({self.last_reason}); "
+                "each was rolled back, the run stops here."
+            )
+        return False
 
 
 def _atomic_write(path: Path, text: str) -> None:
