@@ -135,112 +135,117 @@ class LocomotionConfig:
         return int(round(self.episode_length_s / self.policy_dt))
 
     def validate(self) -> LocomotionConfig:
+        """Refuses values of the wrong kind or outside their range with a ``ValueError``
+        ``"LocomotionConfig.<field>: <allowed>, got <value>"``."""
         from envs.robots import ROBOTS
-
-        def bad(name: str, msg: str) -> ValueError:
-            return ValueError(f"LocomotionConfig.{name}: {msg}")
-
-        if self.robot not in ROBOTS:
-            raise bad(
-                "robot", f"unknown robot {self.robot!r}; built-in robots are {sorted(ROBOTS)}"
-            )
-        if not (isinstance(self.num_envs, int) and self.num_envs >= 1):
-            raise bad("num_envs", f"must be an integer ≥ 1, got {self.num_envs!r}")
-        if not (isinstance(self.decimation, int) and self.decimation >= 1):
-            raise bad("decimation", f"must be an integer ≥ 1, got {self.decimation!r}")
-        for name in (
-            "sim_dt",
-            "action_scale",
-            "episode_length_s",
-            "command_resample_s",
-            "gait_frequency",
-            "fall_height_ratio",
-            "fall_tilt",
-            "com_max_tilt",
-            "ground_friction",
-            "action_clip",
-        ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise bad(name, f"must be a finite number > 0, got {v!r}")
-        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**32):
-            raise bad("seed", f"must be an integer in [0, 2**32), got {self.seed!r}")
-        for name in ("k_tracking", "k_smoothness", "torque_scale", "init_noise"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise bad(name, f"must be a finite number ≥ 0, got {v!r}")
-        if self.k_torque is not None and not (
-            isinstance(self.k_torque, (int, float)) and math.isfinite(self.k_torque)
-            and self.k_torque >= 0
-        ):  # fmt: skip
-            raise bad("k_torque", f"must be None or a finite number ≥ 0, got {self.k_torque!r}")
-        for name in ("command_vx", "command_vy", "command_wz", "com_height_ratio"):
-            r = getattr(self, name)
-            if len(r) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in r):
-                raise bad(name, f"must be 2 finite numbers (low, high), got {r!r}")
-            lo, hi = r
-            if not lo <= hi:
-                raise bad(name, f"range low > high: ({lo}, {hi})")
-        for name in ("max_joint_velocity", "height_scan_radius"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise bad(name, f"must be a finite number > 0, got {v!r}")
-        if not (isinstance(self.terrain_n_stages, int) and self.terrain_n_stages >= 1):
-            raise bad("terrain_n_stages", f"must be an integer ≥ 1, got {self.terrain_n_stages!r}")
-        if len(self.command_keep_prob) != 3 or not all(
-            isinstance(p, (int, float)) and 0 <= p <= 1 for p in self.command_keep_prob
-        ):
-            raise bad(
-                "command_keep_prob",
-                f"must be 3 probabilities in [0, 1], got {self.command_keep_prob!r}",
-            )
-        for i, c in enumerate(self.held_commands):
-            if len(c) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in c):
-                raise bad("held_commands", f"entry {i} must be 3 finite numbers, got {c!r}")
-        if self.task_kernel not in ("numba", "numpy"):
-            raise bad("task_kernel", f"must be 'numba' or 'numpy', got {self.task_kernel!r}")
-        if self.tracking_kernel not in ("l2", "exp"):
-            raise bad("tracking_kernel", f"must be 'l2' or 'exp', got {self.tracking_kernel!r}")
-        if not (isinstance(self.nthread, int) and self.nthread >= 1):
-            raise bad("nthread", f"must be ≥ 1, got {self.nthread}")
         from envs.terrain import TERRAINS
+        from torchrl_cmdp.runs import check_fields
 
-        if self.terrain not in ("flat", "mixed", *TERRAINS):
-            raise bad(
-                "terrain",
-                f"must be 'flat', 'mixed' or one of {sorted(TERRAINS)}, got {self.terrain!r}",
+        def number(lo: float, hi: float = math.inf, *, open_lo: bool = True):
+            ok = (lambda v: lo < v <= hi) if open_lo else (lambda v: lo <= v <= hi)
+            lo_s, hi_s = (
+                ("(" if open_lo else "[") + f"{lo:g}",
+                f"{hi:g}]" if hi < math.inf else "∞)",
             )
-        if not 0 <= self.terrain_stage < self.terrain_n_stages:
-            raise bad(
-                "terrain_stage",
-                f"must lie in [0, {self.terrain_n_stages - 1}], got {self.terrain_stage}",
+            return (float, ok, f"must be a finite number in {lo_s}, {hi_s}")
+
+        def integer(lo: int, hi: int | None = None):
+            ok = lambda v: lo <= v and (hi is None or v <= hi)  # noqa: E731
+            return (int, ok, f"must be an integer ≥ {lo}" + (f" and ≤ {hi}" if hi else ""))
+
+        def finite(v) -> bool:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        pair = (tuple, lambda v: len(v) == 2 and all(map(finite, v)) and v[0] <= v[1],
+                "must be 2 finite numbers (low ≤ high)")  # fmt: skip
+        choice = lambda *c: (str, lambda v: v in c, f"must be one of {c}")  # noqa: E731
+        optional = lambda rule: (object, lambda v: v is None or (  # noqa: E731
+            finite(v) and rule[1](v)), f"{rule[2]} or None")  # fmt: skip
+        rules = {
+            "robot": (str, lambda v: v in ROBOTS, f"must be a built-in robot {sorted(ROBOTS)}"),
+            "num_envs": integer(1),
+            "sim_dt": number(1e-4, 0.02, open_lo=False),
+            "decimation": integer(1, 50),
+            "action_scale": number(0, 2),
+            "action_clip": number(0),
+            "episode_length_s": number(0),
+            "command_resample_s": number(0),
+            "command_vx": pair,
+            "command_vy": pair,
+            "command_wz": pair,
+            "command_keep_prob": (
+                tuple,
+                lambda v: len(v) == 3 and all(finite(p) and 0 <= p <= 1 for p in v),
+                "must be 3 probabilities in [0, 1]",
+            ),
+            "held_commands": (tuple, None, "must be a tuple of (v_x, v_y, ω_z) triples"),
+            "gait_frequency": number(0, 10),
+            "phase_offsets": (
+                object,
+                lambda v: v is None or (isinstance(v, (tuple, list)) and all(map(finite, v))),
+                "must be None or finite numbers",
+            ),
+            "tracking_kernel": choice("l2", "exp"),
+            "k_tracking": number(0, open_lo=False),
+            "k_smoothness": number(0, open_lo=False),
+            "torque_scale": number(0, open_lo=False),
+            "k_torque": optional(number(0, open_lo=False)),
+            "fall_height_ratio": number(0, 1),
+            "fall_tilt": number(0, math.pi),
+            "com_height_ratio": pair,
+            "com_max_tilt": number(0, math.pi),
+            "ground_friction": number(0, 10),
+            "terrain": choice("flat", "mixed", *TERRAINS),
+            "terrain_n_stages": integer(1, 100),
+            "terrain_resolution": number(0.01, 0.5, open_lo=False),
+            "terrain_curriculum": choice("off", "curriculum", "uniform"),
+            "curriculum_threshold": number(0, 1, open_lo=False),
+            "curriculum_window": integer(1),
+            "height_scan_radius": number(0, 1),
+            "height_scan_points": integer(1, 64),
+            "init_noise": number(0, 1, open_lo=False),
+            "max_joint_velocity": number(0),
+            "nthread": integer(1),
+            "task_kernel": choice("numba", "numpy"),
+            "solver": (dict, lambda v: all(isinstance(k, str) for k in v), "must be a dict"),
+            "seed": (int, lambda v: 0 <= v < 2**32, "must be an integer in [0, 2**32)"),
+        }
+        check_fields(self, rules)
+        for i, c in enumerate(self.held_commands):
+            if not (isinstance(c, (tuple, list)) and len(c) == 3 and all(map(finite, c))):
+                raise ValueError(
+                    f"LocomotionConfig.held_commands: entry {i} must be 3 finite numbers, got {c!r}"
+                )
+        if self.episode_length_s < self.policy_dt:
+            raise ValueError(
+                f"LocomotionConfig.episode_length_s: must be ≥ one policy step "
+                f"({self.policy_dt:g} s), got {self.episode_length_s!r}"
             )
-        if self.terrain_curriculum not in ("off", "curriculum", "uniform"):
-            raise bad(
-                "terrain_curriculum",
-                f"must be 'off', 'curriculum' or 'uniform', got {self.terrain_curriculum!r}",
+        if self.com_height_ratio[0] <= 0:
+            raise ValueError(
+                f"LocomotionConfig.com_height_ratio: low must be > 0, got {self.com_height_ratio}"
+            )
+        if self.terrain_stage not in range(self.terrain_n_stages) or isinstance(
+            self.terrain_stage, bool
+        ):
+            raise ValueError(
+                f"LocomotionConfig.terrain_stage: must be an integer in "
+                f"[0, {self.terrain_n_stages - 1}], got {self.terrain_stage!r}"
             )
         if self.terrain_curriculum != "off" and self.terrain == "flat":
-            raise bad("terrain_curriculum", "needs a generated terrain (terrain='mixed' or a type)")
-        if not (isinstance(self.curriculum_threshold, (int, float))
-                and 0 <= self.curriculum_threshold <= 1):  # fmt: skip
-            raise bad(
-                "curriculum_threshold", f"must lie in [0, 1], got {self.curriculum_threshold}"
+            raise ValueError(
+                "LocomotionConfig.terrain_curriculum: needs a generated terrain (terrain='mixed' "
+                "or a type)"
             )
-        if not (isinstance(self.curriculum_window, int) and self.curriculum_window >= 1):
-            raise bad("curriculum_window", f"must be ≥ 1, got {self.curriculum_window}")
-        if not 0.01 <= self.terrain_resolution <= 0.5:
-            raise bad(
-                "terrain_resolution", f"must lie in [0.01, 0.5] m, got {self.terrain_resolution}"
-            )
-        if not (isinstance(self.height_scan_points, int) and self.height_scan_points >= 1):
-            raise bad("height_scan_points", f"must be ≥ 1, got {self.height_scan_points}")
         if isinstance(self.randomization, dict):  # from a JSON config
-            self.randomization = DomainRandomization(**self.randomization)
+            try:
+                self.randomization = DomainRandomization(**self.randomization)
+            except TypeError as err:
+                raise ValueError(f"LocomotionConfig.randomization: {err}") from None
         if not isinstance(self.randomization, DomainRandomization):
-            raise bad(
-                "randomization",
-                f"must be a DomainRandomization, got {type(self.randomization).__name__}",
+            raise ValueError(
+                "LocomotionConfig.randomization: must be a DomainRandomization, got "
+                f"{type(self.randomization).__name__}"
             )
         self.randomization.validate()
         return self

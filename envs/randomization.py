@@ -137,12 +137,20 @@ class DomainRandomization:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name in ("observation_noise", "foot_offset"):
-                if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                        and math.isfinite(v) and v >= 0):  # fmt: skip
                     raise bad(f.name, f"must be a finite number ≥ 0, got {v!r}")
                 continue
             if v is None:
                 continue
-            if len(v) != 2 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+            if (
+                not isinstance(v, (tuple, list))
+                or len(v) != 2
+                or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                    for x in v
+                )
+            ):
                 raise bad(
                     f.name, f"must be a (low, high) pair of finite numbers or None, got {v!r}"
                 )

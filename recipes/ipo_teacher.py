@@ -278,7 +278,11 @@ class TeacherConfig:
             "critic_epochs": (int, *at_least_1),
             "critic_minibatch": (int, *at_least_1),
             "init_std": (float, *pos),
-            "min_std": (float, *pos),
+            "min_std": (
+                float,
+                lambda v: 0 < v <= self.init_std,
+                f"must lie in (0, init_std = {self.init_std}]",
+            ),  # fmt: skip
             "std_decay_steps": (int, nonneg[0], "must be an integer ≥ 0 (0 = off)"),
             "actor_cells": (tuple, *cells),
             "critic_cells": (tuple, *cells),
@@ -305,23 +309,36 @@ class TeacherConfig:
                 "must be empty or a run folder with checkpoints/latest.pt",
             ),  # fmt: skip
             "preset": (str, lambda v: v in PRESETS, f"must be one of {sorted(PRESETS)}"),
+            "terrain_curriculum": (
+                str,
+                lambda v: v in ("curriculum", "uniform", "off"),
+                "must be 'curriculum', 'uniform' or 'off'",
+            ),  # fmt: skip
             **{f: (bool, None, "must be true or false") for f in flags},
         }
         check_fields(self, rules)
         try:  # the env's own fields (robot, rewards, commands, terrain) by its own rules
             self.env_config().validate()
+        except ValueError as err:
+            raise ValueError(
+                f"TeacherConfig.{str(err).removeprefix('LocomotionConfig.')}"
+            ) from None
+        try:
             for k, v in self.limits.items():
                 if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                    raise ValueError(f"limits: {k}={v!r} must be a finite number")
+                    raise ValueError(f"{k}={v!r} must be a finite number")
             envs.paper_constraints(self.robot, **self.limits)
         except (ValueError, TypeError, KeyError) as err:
-            text = str(err).strip("'\"")
-            raise ValueError(f"TeacherConfig.{text.removeprefix('LocomotionConfig.')}") from None
+            raise ValueError(f"TeacherConfig.limits: {str(err).strip(chr(39))}") from None
         return self
 
     def env_config(self, num_envs: int | None = None, seed: int | None = None):
         """The :class:`envs.LocomotionConfig` of this run's training env."""
         flat = self.terrain == "flat"
+
+        def as_tuple(v):  # a JSON list back to a tuple; anything else is left to validate()
+            return tuple(v) if isinstance(v, (list, tuple)) else v
+
         return envs.LocomotionConfig(
             robot=self.robot,
             num_envs=self.num_envs if num_envs is None else num_envs,
@@ -331,10 +348,10 @@ class TeacherConfig:
             k_tracking=self.k_tracking,
             k_smoothness=self.k_smoothness,
             torque_scale=self.torque_scale,
-            command_vx=tuple(self.command_vx),
-            command_vy=tuple(self.command_vy),
-            command_wz=tuple(self.command_wz),
-            command_keep_prob=tuple(self.command_keep_prob),
+            command_vx=as_tuple(self.command_vx),
+            command_vy=as_tuple(self.command_vy),
+            command_wz=as_tuple(self.command_wz),
+            command_keep_prob=as_tuple(self.command_keep_prob),
             terrain=self.terrain,
             terrain_curriculum="off" if flat else self.terrain_curriculum,
             curriculum_threshold=self.curriculum_threshold,

@@ -131,6 +131,18 @@ def run_field_rules(config) -> dict[str, tuple[type, Any, str]]:
     return rules
 
 
+def _parse_bool(text: str) -> bool:
+    low = text.strip().lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"expected true/false, got {text!r}")
+
+
+_parse_bool.__name__ = "bool"  # argparse names the type in its error: "invalid bool value"
+
+
 def _parse_limit(text: str) -> tuple[str, float]:
     name, sep, value = text.partition("=")
     if not sep or not name:
@@ -157,7 +169,12 @@ def parse_config(
 
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    parser = argparse.ArgumentParser(
+
+    class OneLineErrors(argparse.ArgumentParser):
+        def error(self, message: str) -> typing.NoReturn:  # one line, no usage block
+            raise SystemExit(f"error: {message}")
+
+    parser = OneLineErrors(
         description=(description or "").split("\n\n")[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -186,7 +203,7 @@ def parse_config(
             args = typing.get_args(hint)
             kw.update(type=args[0], nargs="+")
         elif hint is bool:
-            kw.update(type=lambda s: s.lower() in ("1", "true", "yes", "on"), metavar="BOOL")
+            kw.update(type=_parse_bool, metavar="BOOL")
         else:
             kw.update(type=hint)
         parser.add_argument(flag, **kw)
