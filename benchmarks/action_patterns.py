@@ -1,0 +1,133 @@
+"""Held commands beyond the trained range and phase-locked action patterns on a trained walker:
+where its response saturates, and what each constraint and reward term reads there.
+
+Each case holds one command in ``--envs`` envs for ``--seconds`` (deterministic policy; the first
+``--settle`` seconds left out) and may add to one joint role of every leg the open-loop pattern
+``amplitude · cos(Φ_leg + shift)`` (Φ_leg: the leg's gait-clock phase from the observation, so
+the pattern is locked to the trot). Reads the base velocity from the simulator state
+(``envs.command_response.base_velocity_from_states``), the mean per-step cost of the ten
+env-measured constraints and the three reward terms. Writes ``action_patterns.csv`` and
+``action_patterns.md`` in ``--out``.
+
+Usage:
+    python benchmarks/action_patterns.py benchmarks/results/teacher_default/ts05_small_seed0
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "recipes")]
+
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp  # noqa: E402
+
+from envs.command_response import base_velocity_from_states  # noqa: E402
+from envs.constraints import ENV_CONSTRAINTS  # noqa: E402
+
+ROLES = {"abduction": 0, "hip": 1, "knee": 2}
+#: (name, command, joint role, amplitude in action units, phase shift in rad)
+CASES = [
+    ("stand", (0, 0, 0), "abduction", 0.0, 0.0),
+    *[(f"v_x {v:g}", (v, 0, 0), "abduction", 0.0, 0.0) for v in (0.25, 0.5, 1.0, 1.5, 2.0)],
+    *[(f"v_y {v:g}", (0, v, 0), "abduction", 0.0, 0.0) for v in (0.5, 1.0, 2.0)],
+    ("ω_z 1", (0, 0, 1), "abduction", 0.0, 0.0),
+    *[(f"v_y 0.5 + abduction {a:+g} cos", (0, 0.5, 0), "abduction", a, 0.0) for a in (0.5, -0.5, 1.0, -1.0)],
+    *[(f"v_y 0.5 + abduction {a:+g} sin", (0, 0.5, 0), "abduction", a, np.pi / 2) for a in (1.0, -1.0)],
+]  # fmt: skip
+REWARDS = ("tracking", "torque", "smoothness")
+
+
+def run_cases(run_dir: Path, n: int, seconds: float, settle: float) -> list[dict]:
+    from evaluate import load_run
+    from ipo_teacher import make_env
+
+    _, tcfg, actor, _, _ = load_run(run_dir)
+    env = make_env(tcfg, n * len(CASES), tcfg.seed + 1000)
+    core = env.base_env.core
+    held = tuple(tuple(map(float, c[1])) for c in CASES for _ in range(n))
+    core.cfg = replace(core.cfg, held_commands=held, episode_length_s=2 * seconds)
+    steps, first = int(seconds / core.cfg.policy_dt), int(settle / core.cfg.policy_dt)
+
+    def per_env(values, dtype):  # one value per case → one per env
+        return torch.tensor([v for v in values for _ in range(n)], dtype=dtype)
+
+    role = per_env([ROLES[c[2]] for c in CASES], torch.long)
+    amp = per_env([c[3] for c in CASES], torch.float32)
+    shift = per_env([c[4] for c in CASES], torch.float32)
+    nl, N = core.nl, n * len(CASES)
+    vel, cost, rew = np.zeros((steps, N, 3)), np.zeros((steps, N, 10)), np.zeros((steps, N, 3))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.reset()
+        for t in range(steps):
+            td = actor(td)
+            o = td["observation"]
+            phase = torch.atan2(o[..., -nl:], o[..., -2 * nl : -nl])  # (cos Φ, sin Φ) blocks
+            a = td["action"].clone().reshape(N, nl, -1)
+            a[torch.arange(N), :, role] += amp[:, None] * torch.cos(phase + shift[:, None])
+            td["action"] = a.reshape(td["action"].shape)
+            td = env.step(td)
+            vel[t] = base_velocity_from_states(core.model, core.state)
+            cost[t] = td["next", "cost"].numpy()
+            rew[t] = np.stack(
+                [td["next", "reward_terms", k].reshape(-1).numpy() for k in REWARDS], -1
+            )
+            td = env.maybe_reset(step_mdp(td))
+    v, c, r = (x[first:].mean(0) for x in (vel, cost, rew))
+    rows = []
+    for i, (name, cmd, role_name, a, _) in enumerate(CASES):
+        sl = slice(i * n, (i + 1) * n)
+        row = {"case": name, "cmd": str(tuple(cmd)), "pattern": f"{role_name} {a:+g}" if a else ""}
+        row.update({k: float(x) for k, x in zip(("v_x", "v_y", "w_z"), v[sl].mean(0))})
+        row.update({f"reward/{k}": float(x) for k, x in zip(REWARDS, r[sl].mean(0))})
+        row.update({f"cost/{k}": float(x) for k, x in zip(ENV_CONSTRAINTS, c[sl].mean(0))})
+        rows.append(row)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path, help="a teacher run folder")
+    p.add_argument("--envs", type=int, default=8)
+    p.add_argument("--seconds", type=float, default=8.0)
+    p.add_argument("--settle", type=float, default=2.0)
+    p.add_argument("--out", type=Path, default=None, help="default: RUN_DIR/evaluation")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    rows = run_cases(args.run_dir, args.envs, args.seconds, args.settle)
+    out = args.out or args.run_dir / "evaluation"
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "action_patterns.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    short = {"joint_position": "jp", "joint_velocity": "jv", "joint_torque": "jt",
+             "body_contact": "bc", "com_frame": "com", "gait_pattern": "gp",
+             "orthogonal_velocity": "ov", "contact_velocity": "cv", "foot_clearance": "fc",
+             "foot_height": "fh"}  # fmt: skip
+    head = ["case", "v_x", "v_y", "ω_z", "r tracking", "r torque", *short.values()]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["case"], *(f"{r[k]:+.2f}" for k in ("v_x", "v_y", "w_z")),
+                 f"{r['reward/tracking']:.2f}", f"{r['reward/torque']:.2f}",
+                 *(f"{r['cost/' + k]:.3f}" for k in short)]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    (out / "action_patterns.md").write_text(
+        f"# Held commands and phase-locked patterns on `{args.run_dir}`\n\n"
+        f"{args.envs} envs × {args.seconds:g} s per case, first {args.settle:g} s left out; "
+        "per-step means. Command: `python benchmarks/action_patterns.py "
+        f"{args.run_dir}`.\n\n{text}"
+    )
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
