@@ -19,6 +19,7 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from envs.video import render_probe_montage, render_video
 from torchrl_cmdp import ConstraintSet
 
 __all__ = ["constraint_line", "plot_run", "render_video", "write_report"]
@@ -154,65 +155,6 @@ def plot_run(
     return paths
 
 
-def render_video(
-    policy, config, path: Path, *, seconds: float = 6.0, fps: int = 25, seed: int = 7
-) -> str:
-    """Renders one deterministic episode of env 0 to MP4; returns a one-line note of what happened.
-
-    Needs an offscreen OpenGL (``MUJOCO_GL=osmesa`` with Debian's ``libosmesa6``, or EGL) and
-    ``imageio`` with ffmpeg; without them the note says which piece is missing and nothing fails.
-    """
-    import os
-    from dataclasses import replace
-
-    import mujoco
-    import torch
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    from envs.locomotion import LeggedLocomotion
-
-    if os.environ.get("MUJOCO_GL", "") == "disable":
-        return "no video: rendering disabled (MUJOCO_GL=disable)."
-    try:
-        import imageio.v2 as imageio
-    except ImportError:
-        return "no video: `imageio` is not installed."
-    env = LeggedLocomotion(replace(config, num_envs=1, seed=seed))
-    core = env.core
-    model = core.model if core._dr.models is None else core._dr.models[0]
-    try:
-        renderer = mujoco.Renderer(model, height=360, width=480)
-    except Exception as err:  # noqa: BLE001  (no GL backend: any of several errors)
-        return f"no video: no offscreen renderer ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})."
-    data = mujoco.MjData(model)
-    cam = mujoco.MjvCamera()
-    cam.distance, cam.elevation, cam.azimuth = 1.6, -20.0, 120.0
-    frames, every = [], max(1, round(1 / (fps * config.policy_dt)))
-    td = env.reset()
-    try:
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            for t in range(int(seconds / config.policy_dt)):
-                td = env.step(policy(td))
-                td = td["next"].exclude("reward", "done", "terminated", "truncated")
-                if t % every:
-                    continue
-                mujoco.mj_setState(model, data, core.state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
-                mujoco.mj_forward(model, data)
-                cam.lookat[:] = data.qpos[:3]
-                renderer.update_scene(data, cam)
-                frames.append(renderer.render().copy())
-        imageio.mimwrite(
-            path, frames, fps=max(1, round(1 / (every * config.policy_dt))), macro_block_size=1
-        )
-    except Exception as err:  # noqa: BLE001
-        return f"no video: writing failed ({type(err).__name__}: {err})."
-    finally:
-        renderer.close()  # explicitly: its destructor at interpreter exit raises a ctypes error
-    return (
-        f"video: `{path.name}` ({len(frames)} frames, env 0 of the evaluation config, seed {seed})."
-    )
-
-
 def peak_memory_gib() -> float:
     """Peak resident memory of this process and its finished children (GiB)."""
     kib = (
@@ -332,9 +274,15 @@ def write_report(
     ]
     if actor is not None:
         note = render_video(actor, env_config, run.path / "video.mp4", seconds=video_seconds)
+        montage = render_probe_montage(actor, env_config, run.path / "probe_montage.mp4")
+        if (run.path / "probe_montage.png").is_file() and montage.startswith("probe montage"):
+            montage += "\n\n![probe montage](probe_montage.png)"
+        note = f"{note}\n\n{montage}"
     else:
         note = "no video: disabled for this run (`--video false`)."
-    lines += ["## Video", "", note, ""]
+    legend = ("Green arrow: the commanded planar velocity (and yaw rate, at the nose); blue: the "
+              "measured one; the caption names each constraint, red while it is touched.")  # fmt: skip
+    lines += ["## Video", "", note, "", legend if actor is not None else "", ""]
     path = run.path / "report.md"
     path.write_text("\n".join(lines))
     return path

@@ -104,23 +104,58 @@ def add_floor(
             maximum of the two geoms).
         name: geom name.
     """
+    add_scene_visuals(mj_spec)
     floor = mj_spec.worldbody.add_geom(
         name=name,
         type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[size[0], size[1], 0.1],
         friction=[friction, 0.005, 0.0001],
         condim=3,
-        rgba=[0.55, 0.6, 0.65, 1.0],
+        rgba=[1.0, 1.0, 1.0, 1.0],
+        material=GROUND_MATERIAL,
     )
     floor.contype = 1
     floor.conaffinity = 1
-    mj_spec.worldbody.add_light(
-        name="sun",
-        pos=[0.0, 0.0, 5.0],
-        dir=[0.0, 0.0, -1.0],
-        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
-    )
     return floor
+
+
+#: Material of the ground (a checker with squares of about 0.2 m: speed is readable in a video).
+GROUND_MATERIAL = "ground"
+
+
+def add_scene_visuals(mj_spec: mujoco.MjSpec) -> None:
+    """What a rendered frame needs and physics ignores (idempotent): a sky gradient, the ground
+    material, a soft sun without shadows plus a shadow-casting spotlight that follows the robot
+    (a world-spanning shadow map aliases into dark triangles on the far ground), and a near
+    clipping plane that keeps depth precision. The textures are small (≈ 0.12 MB per model copy,
+    which domain randomisation makes per env)."""
+    textures = {t.name: t for t in mj_spec.textures}
+    if not any(t.type == mujoco.mjtTexture.mjTEXTURE_SKYBOX for t in textures.values()):
+        mj_spec.add_texture(name="sky_gradient", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                            builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, rgb1=[0.55, 0.7, 0.9],
+                            rgb2=[0.95, 0.97, 1.0], width=64, height=384)  # fmt: skip
+    if GROUND_MATERIAL not in {m.name for m in mj_spec.materials}:
+        if GROUND_MATERIAL not in textures:
+            mj_spec.add_texture(name=GROUND_MATERIAL, type=mujoco.mjtTexture.mjTEXTURE_2D,
+                                builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                                rgb1=[0.42, 0.46, 0.5], rgb2=[0.62, 0.66, 0.7],
+                                mark=mujoco.mjtMark.mjMARK_EDGE, markrgb=[0.85, 0.85, 0.85],
+                                width=128, height=128)  # fmt: skip
+        mat = mj_spec.add_material(name=GROUND_MATERIAL, texrepeat=[6, 6], texuniform=True)
+        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = GROUND_MATERIAL
+    lights = {light.name for light in mj_spec.worldbody.lights}
+    if "sun" not in lights:
+        mj_spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 5.0], dir=[0.0, 0.0, -1.0],
+                                    type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                                    castshadow=False, diffuse=[0.5, 0.5, 0.5])  # fmt: skip
+    if "follow" not in lights:
+        mj_spec.worldbody.add_light(name="follow", pos=[0.0, 0.0, 3.0], dir=[0.0, 0.0, -1.0],
+                                    mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM, castshadow=True,
+                                    cutoff=50.0, diffuse=[0.5, 0.5, 0.5])  # fmt: skip
+    mj_spec.visual.quality.shadowsize = 2048
+    mj_spec.visual.map.znear = 0.05
+    mj_spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    mj_spec.visual.headlight.diffuse = [0.3, 0.3, 0.3]
 
 
 def build_mjcf(
@@ -178,6 +213,7 @@ def build_mjcf(
         mj_spec.option.ls_iterations = int(ls_iterations)
     if sensors:
         _add_sensors(mj_spec, spec)
+    add_scene_visuals(mj_spec)
     if floor:
         add_floor(mj_spec)
     _add_home_key(mj_spec, spec)

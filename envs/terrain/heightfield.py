@@ -149,6 +149,7 @@ def add_hfield(
     base_thickness: float = 1.0,
     rgba: Sequence[float] = (0.55, 0.6, 0.65, 1.0),
     z_range: tuple[float, float] | None = None,
+    material: str = "",
 ) -> mujoco.MjsGeom:
     """Adds an ``hfield`` asset named ``name`` and a world geom named ``name`` that reproduce
     ``field`` exactly (the surface equals ``field.height(xy, interp="mujoco")``).
@@ -161,7 +162,9 @@ def add_hfield(
         name: asset and geom name (they live in different namespaces).
         friction: sliding friction (torsional/rolling as ``add_floor``).
         base_thickness: ``z_bottom``, the solid depth below the lowest point (m), > 0.
-        rgba: geom colour.
+        rgba: geom colour (multiplies the material's texture).
+        material: a material of ``spec`` (the builder's checker ``"ground"``: relief and speed
+            are readable in a video); empty: plain ``rgba``.
         z_range: fixed ``(lowest, highest)`` height the asset can represent (default: the map's
             own range). Tiles rewritten later (curriculum) must stay inside it; see
             :func:`write_tile`.
@@ -199,6 +202,8 @@ def add_hfield(
         condim=3,
         rgba=list(rgba),
     )
+    if material:
+        geom.material = material
     geom.contype = 1
     geom.conaffinity = 1
     return geom

@@ -95,8 +95,11 @@ class TerrainTiles:
             asset = HeightField(np.zeros(self.shape), self.resolution, -extent / 2)
         else:
             asset = self.field
-        add_hfield(spec, asset, name=name, friction=friction, z_range=self.z_range)
-        spec.worldbody.add_light(pos=[0, 0, 5], dir=[0, 0, -1])
+        from envs.robots.builder import GROUND_MATERIAL, add_scene_visuals
+
+        add_scene_visuals(spec)  # lights, sky and the ground's checker (built with the robot)
+        add_hfield(spec, asset, name=name, friction=friction, z_range=self.z_range,
+                   rgba=(0.85, 0.88, 0.92, 1.0), material=GROUND_MATERIAL)  # fmt: skip
 
     def height(self, xy: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Heights at world ``xy [n, ..., 2]`` of the envs ``rows`` (all N when ``None``)."""
