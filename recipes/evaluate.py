@@ -12,8 +12,8 @@ from the simulator state), ``report.md`` (constraint table, command-response tab
 
 from __future__ import annotations
 
-import argparse
 import json
+import math
 from pathlib import Path
 
 from torchrl_cmdp.headless import choose_mujoco_gl
@@ -30,7 +30,7 @@ from envs.command_response import command_response, command_response_table  # no
 from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
-from torchrl_cmdp.runs import MetricsLog, RunFolder, load_config  # noqa: E402
+from torchrl_cmdp.runs import MetricsLog, OneLineArgumentParser, RunFolder, load_config  # noqa: E402
 
 
 def load_run(run_dir: Path):
@@ -55,7 +55,7 @@ def load_run(run_dir: Path):
 
 
 def main(argv: list[str] | None = None) -> Path:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path, help="a teacher or student run folder")
     p.add_argument(
         "--num-envs", type=int, default=64, help="evaluation envs (episodes run in parallel)"
@@ -79,6 +79,19 @@ def main(argv: list[str] | None = None) -> Path:
         help="(always on now; accepted so that older commands still run)",
     )
     args = p.parse_args(argv)
+    finite = lambda v: math.isfinite(v) and v > 0  # noqa: E731
+    for flag, ok, allowed in (
+        ("num_envs", lambda v: v >= 1, "an integer ≥ 1"),
+        ("seconds", finite, "a finite number > 0"),
+        ("seed", lambda v: v is None or 0 <= v < 2**32, "an integer in [0, 2**32)"),
+        ("probe_seconds", finite, "a finite number > 0"),
+        ("probe_envs", lambda v: v >= 1, "an integer ≥ 1"),
+    ):
+        if not ok(getattr(args, flag)):
+            raise SystemExit(f"error: --{flag.replace('_', '-')}: must be {allowed}, got "
+                             f"{getattr(args, flag)!r}")  # fmt: skip
+    if not (args.run_dir / "config.json").is_file():
+        raise SystemExit(f"error: {args.run_dir} is not a run folder (no config.json)")
     torch.set_num_threads(1)
     kind, tcfg, actor, rcfg, reached = load_run(args.run_dir)
     base_cfg = make_env(tcfg, 1, 0).base_env.config

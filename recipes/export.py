@@ -8,7 +8,6 @@ Both files are checked against the PyTorch module (max |Δ| ≤ 1e-5) before thi
 
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 
@@ -17,13 +16,17 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 from evaluate import load_run  # noqa: E402
 from ipo_teacher import make_env  # noqa: E402
 
+from torchrl_cmdp.checkpoint import CheckpointError  # noqa: E402
 from torchrl_cmdp.export import StudentPolicy, TeacherPolicy, export_policy  # noqa: E402
+from torchrl_cmdp.runs import OneLineArgumentParser  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict[str, Path]:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = OneLineArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
     args = p.parse_args(argv)
+    if not (args.run_dir / "config.json").is_file():
+        raise SystemExit(f"error: {args.run_dir} is not a run folder (no config.json)")
     kind, tcfg, actor, *_ = load_run(args.run_dir)
     core = make_env(tcfg, 1, 0).base_env.core
     policy = TeacherPolicy(actor) if kind == "teacher" else StudentPolicy(actor)
@@ -36,4 +39,7 @@ def main(argv: list[str] | None = None) -> dict[str, Path]:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (CheckpointError, FileNotFoundError) as err:
+        raise SystemExit(f"error: {err}") from None

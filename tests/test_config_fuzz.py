@@ -218,3 +218,28 @@ def test_every_field_refuses_some_bad_value_by_name(cls, base):
         if not named:
             unchecked.append(f.name)
     assert not unchecked, f"{cls.__name__}: no bad value refused for {unchecked}"
+
+
+@_SETTINGS
+@given(flag=st.sampled_from(["--num-envs", "--seconds", "--seed", "--probe-seconds",
+                             "--probe-envs"]), value=_TEXT)  # fmt: skip
+def test_evaluate_cli_refuses_bad_values_in_one_line(flag, value, tmp_path_factory):
+    import evaluate
+
+    # a folder that is not a run: every value is refused, by its flag or by the folder check
+    folder = tmp_path_factory.mktemp("not_a_run")
+    try:
+        evaluate.main([str(folder), flag, value])
+    except SystemExit as exit_:
+        message = exit_.code
+    else:
+        raise AssertionError("evaluate.py accepted a folder without a run")
+    assert isinstance(message, str) and message.startswith("error: ") and "\n" not in message
+    assert flag in message or "not a run folder" in message or "argument" in message, message
+
+
+def test_export_cli_refuses_a_folder_that_is_not_a_run(tmp_path):
+    import export
+
+    with pytest.raises(SystemExit, match="is not a run folder"):
+        export.main([str(tmp_path)])

@@ -26,6 +26,7 @@ Example:
 
 from __future__ import annotations
 
+import argparse
 import ast
 import csv
 import dataclasses
@@ -50,6 +51,7 @@ __all__ = [
     "GracefulStop",
     "MetricsLog",
     "NonFiniteGuard",
+    "OneLineArgumentParser",
     "RunFolder",
     "RunLockedError",
     "check_fields",
@@ -79,6 +81,14 @@ def field_docs(cls) -> dict[str, str]:
         ):
             docs[a.target.id] = " ".join(b.value.value.split())
     return docs
+
+
+class OneLineArgumentParser(argparse.ArgumentParser):
+    """``argparse`` whose errors are one line (``error: argument --x: …``), without the usage
+    block, raised as ``SystemExit`` with that line."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        raise SystemExit(f"error: {message}")
 
 
 def check_fields(config, rules: Mapping[str, tuple[type, Any, str]]) -> None:
@@ -165,16 +175,11 @@ def parse_config(
     resumed run must be the same run). A config class with a ``validate()`` method is validated;
     a ``ValueError`` it raises exits with that one line.
     """
-    import argparse
 
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
 
-    class OneLineErrors(argparse.ArgumentParser):
-        def error(self, message: str) -> typing.NoReturn:  # one line, no usage block
-            raise SystemExit(f"error: {message}")
-
-    parser = OneLineErrors(
+    parser = OneLineArgumentParser(
         description=(description or "").split("\n\n")[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
