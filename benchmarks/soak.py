@@ -85,6 +85,12 @@ def killed(args, ref_wall: float) -> list[dict]:
         state_path.write_text(json.dumps(state, indent=2))
     if (run / "eval.json").is_file():
         return state["done"]
+    if state["done"] and not (run / "checkpoints" / "latest.pt").exists():
+        # kills recorded but no checkpoint to resume (e.g. a fresh clone: checkpoints are not
+        # committed): the killed run starts over with the same kill moments
+        print("killed run has no checkpoint to resume: starting it over", flush=True)
+        state["done"] = []
+        state_path.write_text(json.dumps(state, indent=2))
     ran = sum(d["ran_s"] for d in state["done"])  # this run's processes' time so far
     while True:
         first = not (run / "checkpoints" / "latest.pt").exists()
