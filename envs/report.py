@@ -273,8 +273,11 @@ def write_report(
         "",
     ]
     if actor is not None:
-        note = render_video(actor, env_config, run.path / "video.mp4", seconds=video_seconds)
-        montage = render_probe_montage(actor, env_config, run.path / "probe_montage.mp4")
+        limits = dict(getattr(cfg, "limits", {}) or {})
+        note = render_video(actor, env_config, run.path / "video.mp4", seconds=video_seconds,
+                            limits=limits)  # fmt: skip
+        montage = render_probe_montage(actor, env_config, run.path / "probe_montage.mp4",
+                                       limits=limits)  # fmt: skip
         if (run.path / "probe_montage.png").is_file() and montage.startswith("probe montage"):
             montage += "\n\n![probe montage](probe_montage.png)"
         note = f"{note}\n\n{montage}"
