@@ -271,7 +271,7 @@ class TeacherConfig:
                 int,
                 lambda v: 1 <= v <= self.num_envs * self.steps_per_iteration,
                 "must lie in [1, num_envs × steps_per_iteration]",
-            ),  # fmt: skip
+            ),
             "policy_lr": (float, *pos),
             "clip_epsilon": (float, *pos),
             "critic_lr": (float, *pos),
@@ -282,7 +282,7 @@ class TeacherConfig:
                 float,
                 lambda v: 0 < v <= self.init_std,
                 f"must lie in (0, init_std = {self.init_std}]",
-            ),  # fmt: skip
+            ),
             "std_decay_steps": (int, nonneg[0], "must be an integer ≥ 0 (0 = off)"),
             "actor_cells": (tuple, *cells),
             "critic_cells": (tuple, *cells),
@@ -299,7 +299,7 @@ class TeacherConfig:
                 float,
                 lambda v: 0 <= v < self.probe_seconds,
                 f"must lie in [0, probe_seconds = {self.probe_seconds})",
-            ),  # fmt: skip
+            ),
             "max_nonfinite_updates": (int, *at_least_1),
             "video_seconds": (float, *pos),
             "symmetry_samples": (int, nonneg[0], "must be an integer ≥ 0 (0 = all states)"),
@@ -307,13 +307,13 @@ class TeacherConfig:
                 str,
                 lambda v: not v or (Path(v) / "checkpoints" / "latest.pt").is_file(),
                 "must be empty or a run folder with checkpoints/latest.pt",
-            ),  # fmt: skip
+            ),
             "preset": (str, lambda v: v in PRESETS, f"must be one of {sorted(PRESETS)}"),
             "terrain_curriculum": (
                 str,
                 lambda v: v in ("curriculum", "uniform", "off"),
                 "must be 'curriculum', 'uniform' or 'off'",
-            ),  # fmt: skip
+            ),
             **{f: (bool, None, "must be true or false") for f in flags},
         }
         check_fields(self, rules)

@@ -131,7 +131,7 @@ def run_field_rules(config) -> dict[str, tuple[type, Any, str]]:
             str,
             lambda v: "/" not in v and v not in (".", ".."),
             "must be a folder name without '/'",
-        ),  # fmt: skip
+        ),
     }
     rules = {k: r for k, r in rules.items() if hasattr(config, k)}
     check_budget = hasattr(config, "budget_minutes") and hasattr(config, "budget_steps")
