@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "recipes")]
+sys.path.insert(0, str(ROOT))
 
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp  # noqa: E402
 
@@ -46,8 +46,8 @@ REWARDS = ("tracking", "torque", "smoothness")
 
 
 def run_cases(run_dir: Path, n: int, seconds: float, settle: float) -> list[dict]:
-    from evaluate import load_run
-    from ipo_teacher import make_env
+    from legged.runs import load_run
+    from legged.teacher import make_env
 
     _, tcfg, actor, _, _ = load_run(run_dir)
     env = make_env(tcfg, n * len(CASES), tcfg.seed + 1000)

@@ -5,8 +5,11 @@ Two runs of ``recipes/ipo_teacher.py`` with the default config, a fixed env-step
 periodic evaluation (evaluations are scheduled by wall time, which differs between the runs):
 
 1. ``reference/``: uninterrupted.
-2. ``killed/``: started, then ``SIGKILL``-ed at ``--kills`` moments drawn uniformly over the
-   reference's wall time (seeded), and ``--resume``-d after each kill until it finishes.
+2. ``killed/``: started, then ``SIGKILL``-ed ``--kills`` times and ``--resume``-d after each kill
+   until it finishes. Kill moments are drawn (seeded) over *iterations*, not wall time, so every
+   drawn kill lands inside training however loaded the machine is: kill j waits until
+   metrics.csv holds ``k_j`` rows (k_j uniform over 2–98 % of the run), then a further random
+   fraction of one reference iteration's time, so the process dies mid-iteration.
 
 Then every metrics.csv row (timing columns aside) and the final ``eval.json`` are compared.
 Writes ``soak.csv`` (one row per kill), ``soak.md`` (kill table + comparison), ``soak.png``
@@ -80,14 +83,18 @@ def killed(args, ref_wall: float) -> list[dict]:
         state = json.loads(state_path.read_text())
     else:
         rng = np.random.default_rng(args.seed)
-        moments = sorted(float(t) for t in rng.uniform(0.02, 0.98, args.kills) * ref_wall)
-        state = {"moments_s": moments, "done": []}
+        at = rng.choice(np.arange(int(0.02 * args.iterations), int(0.98 * args.iterations)),
+                        size=args.kills, replace=False)  # fmt: skip
+        delay = rng.uniform(0.0, 1.0, args.kills) * ref_wall / args.iterations
+        order = np.argsort(at)
+        state = {"after_rows": [int(at[i]) for i in order],
+                 "delay_s": [float(delay[i]) for i in order], "done": []}  # fmt: skip
         state_path.write_text(json.dumps(state, indent=2))
     if (run / "eval.json").is_file():
         return state["done"]
     if state["done"] and not (run / "checkpoints" / "latest.pt").exists():
         # kills recorded but no checkpoint to resume (e.g. a fresh clone: checkpoints are not
-        # committed): the killed run starts over with the same kill moments
+        # committed): the killed run starts over with the same kill points
         print("killed run has no checkpoint to resume: starting it over", flush=True)
         state["done"] = []
         state_path.write_text(json.dumps(state, indent=2))
@@ -100,12 +107,17 @@ def killed(args, ref_wall: float) -> list[dict]:
             import shutil
 
             shutil.rmtree(run)
-        todo = [t for t in state["moments_s"] if t > ran][:1]
+        j = len(state["done"])
+        todo = j < len(state["after_rows"])
         with _log(args, "killed") as log:
             t0 = time.monotonic()
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-            while todo and proc.poll() is None and ran + time.monotonic() - t0 < todo[0]:
-                time.sleep(0.05)
+            if todo:
+                while proc.poll() is None and len(_rows(run)) < state["after_rows"][j]:
+                    time.sleep(0.05)
+                t_row = time.monotonic()
+                while proc.poll() is None and time.monotonic() - t_row < state["delay_s"][j]:
+                    time.sleep(0.01)
             if proc.poll() is None and todo:
                 rows_at_kill = len(_rows(run))
                 proc.send_signal(signal.SIGKILL)
@@ -117,7 +129,7 @@ def killed(args, ref_wall: float) -> list[dict]:
 
                 path = run / "checkpoints" / "latest.pt"  # none yet: the next start is afresh
                 ck = load_checkpoint(path)["iteration"] if path.exists() else 0
-                rec = {"kill": len(state["done"]) + 1, "at_s": round(ran, 1), "ran_s": dt,
+                rec = {"kill": j + 1, "at_s": round(ran, 1), "ran_s": dt,
                        "iteration_running": rows_at_kill + 1, "checkpoint_iteration": ck,
                        "iterations_lost": rows_at_kill - ck}  # fmt: skip
                 state["done"].append(rec)

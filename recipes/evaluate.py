@@ -21,37 +21,17 @@ from torchrl_cmdp.headless import choose_mujoco_gl
 choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where installed, else off
 
 import torch  # noqa: E402
-from ipo_teacher import TeacherConfig, make_agent, make_env  # noqa: E402
-from student import StudentConfig, _RecurrentPolicy, load_teacher, make_student  # noqa: E402
 from torchrl.envs import InitTracker  # noqa: E402
 
 import envs  # noqa: E402
 from envs.command_response import command_response, command_response_table  # noqa: E402
 from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
-from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
-from torchrl_cmdp.runs import MetricsLog, OneLineArgumentParser, RunFolder, load_config  # noqa: E402
-
-
-def load_run(run_dir: Path):
-    """``(kind, teacher_config, actor, run_config, reached)`` of a run folder (kind: teacher |
-    student; ``reached``: a teacher's terrain-curriculum state at its checkpoint, else ``None``)."""
-    saved = json.loads((run_dir / "config.json").read_text())["config"]
-    if "teacher_run" in saved:
-        scfg = load_config(StudentConfig, run_dir)
-        tcfg, _ = load_teacher(Path(scfg.teacher_run))
-        core = make_env(tcfg, 1, 0).base_env.core
-        actor = make_student(tcfg, core, scfg)
-        actor.load_state_dict(
-            load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["student"])["student"]
-        )
-        return "student", tcfg, actor.eval(), scfg, None
-    tcfg = load_config(TeacherConfig, run_dir)
-    actor, _, _ = make_agent(tcfg, make_env(tcfg, 1, 0).base_env.core)
-    ck = load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])
-    actor.load_state_dict(ck["actor"])
-    reached = envs.LocomotionCore.curriculum_state(ck.get("env"))
-    return "teacher", tcfg, actor.eval(), tcfg, reached
+from legged.runs import load_run  # noqa: E402
+from legged.student import RecurrentPolicy  # noqa: E402
+from legged.teacher import make_env  # noqa: E402
+from torchrl_cmdp.checkpoint import CheckpointError  # noqa: E402
+from torchrl_cmdp.runs import MetricsLog, OneLineArgumentParser, RunFolder  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -118,7 +98,7 @@ def main(argv: list[str] | None = None) -> Path:
                                      eval_seconds=args.seconds,
                                      algorithm=tcfg.algorithm if kind == "teacher" else "distillation")  # fmt: skip
     video_actor = (
-        None if args.no_video else (actor if kind == "teacher" else _RecurrentPolicy(actor))
+        None if args.no_video else (actor if kind == "teacher" else RecurrentPolicy(actor))
     )
     settle = min(2.0, args.probe_seconds / 2)
     make_transforms = (

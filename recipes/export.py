@@ -13,9 +13,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 
-from evaluate import load_run  # noqa: E402
-from ipo_teacher import make_env  # noqa: E402
-
+from legged.runs import load_run  # noqa: E402
+from legged.teacher import make_env  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError  # noqa: E402
 from torchrl_cmdp.export import StudentPolicy, TeacherPolicy, export_policy  # noqa: E402
 from torchrl_cmdp.runs import OneLineArgumentParser  # noqa: E402

@@ -240,6 +240,13 @@ def test_format_2_holds_only_plain_types_and_rebuilds_numpy_tensordict_and_datac
     torch.testing.assert_close(back["carrier"]["obs"], carrier["obs"])
     assert isinstance(back["dr"], RandomizationState) and back["dr"].extra == {"k": 1}
     assert np.array_equal(back["dr"].kp, dr.kp)
+    # a process that imports only the library finds the env's dataclass through the entry point
+    # envs declares (no "import envs first" rule for whoever reads a run's checkpoint)
+    code = (f"from torchrl_cmdp.checkpoint import load_checkpoint; import sys; "
+            f"s = load_checkpoint({str(path)!r}); "
+            f"print(type(s['dr']).__name__, 'envs' in sys.modules)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "RandomizationState True", out.stderr[-2000:]
 
 
 def test_a_value_a_checkpoint_cannot_hold_is_refused_at_save_naming_the_entry(tmp_path):

@@ -15,12 +15,10 @@ from hypothesis import strategies as st
 
 import envs
 from envs.randomization import DomainRandomization
+from legged import student, teacher
 from torchrl_cmdp.runs import parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
-import ipo_teacher  # noqa: E402
-import student  # noqa: E402
 
 # What a user might type: numbers of every kind (incl. nan, inf, negatives, huge), words, empties.
 _WORDS = st.sampled_from(["", "x", "nan", "inf", "-inf", "-1", "0", "1e400", "true", "None",
@@ -81,21 +79,21 @@ def _assert_one_line_naming(message, cls_name: str, field: str, argv: list[str])
 @_SETTINGS
 @given(data=st.data())
 def test_teacher_cli_values_are_refused_in_one_line_or_build(data, tmp_path_factory):
-    field, argv = _argv(ipo_teacher.TeacherConfig, data)
+    field, argv = _argv(teacher.TeacherConfig, data)
     if field in ("output_dir", "init_from", "run_name"):
         argv = [a.replace("/", "") if i else a for i, a in enumerate(argv)]
-    cfg, message = _run_parse(ipo_teacher.TeacherConfig, ipo_teacher.PRESETS, argv)
+    cfg, message = _run_parse(teacher.TeacherConfig, teacher.PRESETS, argv)
     if cfg is None:
         _assert_one_line_naming(message, "TeacherConfig", field, argv)
         return
     # accepted: what it configures must build (2 envs; the fuzz is about values, not RAM)
-    env = ipo_teacher.make_env(cfg, 2, cfg.seed)
+    env = teacher.make_env(cfg, 2, cfg.seed)
     core = env.base_env.core
     if field in _SIZES and max(np.atleast_1d(getattr(cfg, field)), default=0) > 1024:
         return
-    actor, value, cost_value = ipo_teacher.make_agent(cfg, core)
+    actor, value, cost_value = teacher.make_agent(cfg, core)
     constraints = envs.paper_constraints(cfg.robot, **cfg.limits)
-    ipo_teacher.make_optimiser(cfg, actor, value, cost_value, core, constraints)
+    teacher.make_optimiser(cfg, actor, value, cost_value, core, constraints)
     td = env.reset()
     env.step(actor(td))
 
@@ -115,7 +113,7 @@ def test_student_cli_values_are_refused_in_one_line_or_build(data):
     if field in _SIZES and getattr(cfg, field) > 1024:
         return
     tcfg, _ = _teacher()
-    core = ipo_teacher.make_env(tcfg, 1, 0).base_env.core
+    core = teacher.make_env(tcfg, 1, 0).base_env.core
     student.make_student(tcfg, core, cfg)
 
 
@@ -185,7 +183,7 @@ def test_domain_randomization_values_are_refused_naming_the_field(data):
 
 @pytest.mark.parametrize("argv", [["--num-envs", "x"], ["--budget-minutes"], ["--bogus", "1"]])
 def test_argparse_errors_are_one_line_too(argv):
-    cfg, message = _run_parse(ipo_teacher.TeacherConfig, ipo_teacher.PRESETS, argv)
+    cfg, message = _run_parse(teacher.TeacherConfig, teacher.PRESETS, argv)
     assert cfg is None and isinstance(message, str) and message.startswith("error: ")
     assert "\n" not in message.strip()
 
@@ -197,7 +195,7 @@ _BAD = (None, "x", "", "a/b", -1, -1.5, float("nan"), 10**12, (), (-1,), ("x", "
 @pytest.mark.parametrize(
     "cls,base",
     [
-        (ipo_teacher.TeacherConfig, ipo_teacher.TeacherConfig()),
+        (teacher.TeacherConfig, teacher.TeacherConfig()),
         (student.StudentConfig, student.StudentConfig(teacher_run=str(TEACHER_RUN))),
         (envs.LocomotionConfig, envs.LocomotionConfig(num_envs=2)),
     ],
@@ -224,6 +222,7 @@ def test_every_field_refuses_some_bad_value_by_name(cls, base):
 @given(flag=st.sampled_from(["--num-envs", "--seconds", "--seed", "--probe-seconds",
                              "--probe-envs"]), value=_TEXT)  # fmt: skip
 def test_evaluate_cli_refuses_bad_values_in_one_line(flag, value, tmp_path_factory):
+    sys.path.insert(0, str(ROOT / "recipes"))
     import evaluate
 
     # a folder that is not a run: every value is refused, by its flag or by the folder check

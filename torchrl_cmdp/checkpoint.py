@@ -71,6 +71,28 @@ _NDARRAY, _TENSORDICT, _DATACLASS = "__ndarray__", "__tensordict__", "__dataclas
 _DATACLASSES: dict[str, type] = {}
 
 
+#: entry-point group of the modules that register checkpointable dataclasses (a package lists
+#: them in its metadata, e.g. ``[project.entry-points."torchrl_cmdp.checkpoint"]``), so the
+#: library reads a package's state without knowing the package
+ENTRY_POINT_GROUP = "torchrl_cmdp.checkpoint"
+_registrants_loaded = False
+
+
+def _load_registrants() -> None:
+    """Imports, once per process, every module listed under :data:`ENTRY_POINT_GROUP`."""
+    global _registrants_loaded
+    if _registrants_loaded:
+        return
+    _registrants_loaded = True
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            ep.load()
+        except ImportError as err:  # a half-installed plugin must not stop unrelated loads
+            print(f"notice: checkpoint types of {ep.value!r} not loaded: {err}", file=sys.stderr)
+
+
 def register_dataclass(cls: type) -> type:
     """Lets instances of the dataclass ``cls`` be checkpointed (rebuilt by name on load, only
     from this registry). Usable as a class decorator."""
@@ -142,7 +164,8 @@ def decode(obj: Any) -> Any:
             if cls is None:
                 raise CheckpointError(
                     f"checkpoint holds a {obj[_DATACLASS]}, which is not a registered dataclass "
-                    "(import the module that registers it before loading)"
+                    f"(import the module that registers it, or list it under the entry-point "
+                    f"group {ENTRY_POINT_GROUP!r}, before loading)"
                 )
             return cls(**{k: decode(v) for k, v in obj["fields"].items()})
         return {k: decode(v) for k, v in obj.items()}
@@ -230,6 +253,7 @@ def load_checkpoint(path: str | Path, *, required: Iterable[str] = ()) -> dict[s
             if "GLOBAL" not in str(err):
                 raise
             # maybe format 1 (pickled NumPy objects): retry with exactly those types allowed
+            _load_registrants()
             with torch.serialization.safe_globals(_legacy_globals()):
                 blob = torch.load(path, map_location="cpu", weights_only=True)
             legacy = True
@@ -255,6 +279,7 @@ def load_checkpoint(path: str | Path, *, required: Iterable[str] = ()) -> dict[s
             f"runs); `python -m torchrl_cmdp.checkpoint upgrade {path}` rewrites it as {FORMAT}.",
             file=sys.stderr,
         )
+    _load_registrants()
     state = decode(blob["state"])
     missing = [k for k in required if k not in state]
     if missing:
@@ -326,7 +351,7 @@ def _main(argv: list[str] | None = None) -> int:
     up = sub.add_parser("upgrade", help="rewrite FILE... as " + FORMAT)
     up.add_argument("files", nargs="+", type=Path)
     args = p.parse_args(argv)
-    _import_registrants()
+    _load_registrants()
     for f in args.files:
         try:
             save_checkpoint(f, load_checkpoint(f))
@@ -335,14 +360,6 @@ def _main(argv: list[str] | None = None) -> int:
             return 1
         print(f"{f}: {FORMAT}")
     return 0
-
-
-def _import_registrants() -> None:
-    """Imports the packages whose dataclasses checkpoints hold (the legged suite's env state)."""
-    import contextlib
-
-    with contextlib.suppress(ImportError):
-        import envs  # noqa: F401
 
 
 if __name__ == "__main__":
