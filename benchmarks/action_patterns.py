@@ -9,8 +9,14 @@ the pattern is locked to the trot). Reads the base velocity from the simulator s
 env-measured constraints and the three reward terms. Writes ``action_patterns.csv`` and
 ``action_patterns.md`` in ``--out``.
 
+``--noise`` measures instead what exploration noise on one joint role costs: the stochastic policy
+with its std set to 0.1 on every joint but ``--noise-role``, which gets each std of ``--noise``,
+on training commands (drawn as in training), ``--envs`` × 8 envs; writes ``action_noise_<role>.csv`` /
+``action_noise_<role>.md`` (constraint costs, reward terms, tracking-error parts).
+
 Usage:
     python benchmarks/action_patterns.py benchmarks/results/teacher_default/ts05_small_seed0
+    python benchmarks/action_patterns.py benchmarks/results/teacher_default/ts05_small_seed0 --noise 0.1 0.2 0.3 0.5
 """
 
 from __future__ import annotations
@@ -92,6 +98,47 @@ def run_cases(run_dir: Path, n: int, seconds: float, settle: float) -> list[dict
     return rows
 
 
+def noise_by_role(
+    run_dir: Path, n: int, seconds: float, role: str, stds: list[float]
+) -> list[dict]:
+    """Per-step means of costs, reward terms and tracking-error parts under action noise."""
+    import math
+
+    from legged.runs import load_run
+    from legged.teacher import make_env
+
+    _, tcfg, actor, _, _ = load_run(run_dir)
+    rows = []
+    for std in stds:
+        env = make_env(tcfg, 8 * n, tcfg.seed + 1000)
+        core = env.base_env.core
+        torch.manual_seed(tcfg.seed + 1000)  # the action noise: the same draws on every run
+        with torch.no_grad():
+            log_std = actor.net.head.std_parameter
+            log_std.fill_(math.log(0.1))
+            log_std.view(core.nl, -1)[:, ROLES[role]] = math.log(std)
+        steps = int(seconds / core.cfg.policy_dt)
+        cost, rew, err = np.zeros(10), np.zeros(3), np.zeros(3)
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            td = env.reset()
+            for _ in range(steps):
+                nxt = env.step(actor(td))["next"]
+                cost += nxt["cost"].mean(0).numpy()
+                rew += [float(nxt["reward_terms", k].mean()) for k in REWARDS]
+                c, v = nxt["signals", "command"], nxt["signals", "base_lin_vel"]
+                w = nxt["signals", "base_ang_vel"]
+                err += [
+                    float(((c[:, i] - x[:, i]) ** 2).mean()) for i, x in ((0, v), (1, v), (2, w))
+                ]
+                td = env.maybe_reset(step_mdp(td.set("next", nxt)))
+        row = {"role": role, "std": std, "other_std": 0.1}
+        row.update({f"cost/{k}": float(x) for k, x in zip(ENV_CONSTRAINTS, cost / steps)})
+        row.update({f"reward/{k}": float(x) for k, x in zip(REWARDS, rew / steps)})
+        row.update({f"error/{k}": float(x) for k, x in zip(("vx", "vy", "wz"), err / steps)})
+        rows.append(row)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path, help="a teacher run folder")
@@ -99,8 +146,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seconds", type=float, default=8.0)
     p.add_argument("--settle", type=float, default=2.0)
     p.add_argument("--out", type=Path, default=None, help="default: RUN_DIR/evaluation")
+    p.add_argument(
+        "--noise",
+        type=float,
+        nargs="*",
+        default=None,
+        help="action stds of --noise-role to measure (instead of the patterns)",
+    )
+    p.add_argument("--noise-role", choices=sorted(ROLES), default="abduction")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
+    if args.noise:
+        write_noise(args)
+        return
     rows = run_cases(args.run_dir, args.envs, args.seconds, args.settle)
     out = args.out or args.run_dir / "evaluation"
     out.mkdir(parents=True, exist_ok=True)
@@ -108,10 +166,7 @@ def main(argv: list[str] | None = None) -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    short = {"joint_position": "jp", "joint_velocity": "jv", "joint_torque": "jt",
-             "body_contact": "bc", "com_frame": "com", "gait_pattern": "gp",
-             "orthogonal_velocity": "ov", "contact_velocity": "cv", "foot_clearance": "fc",
-             "foot_height": "fh"}  # fmt: skip
+    short = _SHORT
     head = ["case", "v_x", "v_y", "ω_z", "r tracking", "r torque", *short.values()]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -125,6 +180,39 @@ def main(argv: list[str] | None = None) -> None:
         f"{args.envs} envs × {args.seconds:g} s per case, first {args.settle:g} s left out; "
         "per-step means. Command: `python benchmarks/action_patterns.py "
         f"{args.run_dir}`.\n\n{text}"
+    )
+    print(text)
+
+
+_SHORT = {"joint_position": "jp", "joint_velocity": "jv", "joint_torque": "jt",
+          "body_contact": "bc", "com_frame": "com", "gait_pattern": "gp",
+          "orthogonal_velocity": "ov", "contact_velocity": "cv", "foot_clearance": "fc",
+          "foot_height": "fh"}  # fmt: skip
+
+
+def write_noise(args) -> None:
+    rows = noise_by_role(args.run_dir, args.envs, args.seconds, args.noise_role, args.noise)
+    out = args.out or args.run_dir / "evaluation"
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / f"action_noise_{args.noise_role}.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    head = [f"{args.noise_role} std", "other joints", *_SHORT.values(), "r tracking", "r torque",
+            "error v_x / v_y / ω_z"]  # fmt: skip
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [f"{r['std']:g}", "0.1", *(f"{r['cost/' + k]:.3f}" for k in _SHORT),
+                 f"{r['reward/tracking']:.2f}", f"{r['reward/torque']:.2f}",
+                 " / ".join(f"{r['error/' + k]:.3f}" for k in ("vx", "vy", "wz"))]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    (out / f"action_noise_{args.noise_role}.md").write_text(
+        f"# Exploration noise by joint role on `{args.run_dir}`\n\n"
+        f"Stochastic policy, {8 * args.envs} envs × {args.seconds:g} s on training commands; "
+        "per-step means. Command: `python benchmarks/action_patterns.py "
+        f"{args.run_dir} --noise {' '.join(f'{x:g}' for x in args.noise)} --noise-role "
+        f"{args.noise_role}`.\n\n{text}"
     )
     print(text)
 

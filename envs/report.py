@@ -273,7 +273,8 @@ def write_report(
         "",
     ]
     if actor is not None:
-        limits = dict(getattr(cfg, "limits", {}) or {})
+        # the env-measured constraints' overrides (symmetry is not drawn in the caption)
+        limits = {k: v for k, v in (getattr(cfg, "limits", {}) or {}).items() if k != "symmetry"}
         note = render_video(actor, env_config, run.path / "video.mp4", seconds=video_seconds,
                             limits=limits)  # fmt: skip
         montage = render_probe_montage(actor, env_config, run.path / "probe_montage.mp4",

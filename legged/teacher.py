@@ -132,9 +132,10 @@ class TeacherConfig:
     latent_dim: int = 16
     """Size of the privileged encoder's latent."""
     symmetry: bool = True
-    """Add the paper's symmetry constraint (IPO methods; limit 0.1)."""
+    """Add the paper's symmetry constraint (IPO methods; limit 0.1, ``--limit symmetry=…``)."""
     limits: dict[str, float] = field(default_factory=dict)
-    """Constraint-limit overrides by name (``--limit contact_velocity=0.1``)."""
+    """Constraint-limit overrides by name, any of the 11 (``--limit contact_velocity=0.1``,
+    ``--limit symmetry=0.05``)."""
     tracking_kernel: str = "l2"
     """Command-tracking reward kernel: ``l2`` (paper default) or ``exp``."""
     k_tracking: float = 10.0
@@ -283,10 +284,29 @@ class TeacherConfig:
             for k, v in self.limits.items():
                 if not (isinstance(v, (int, float)) and math.isfinite(v)):
                     raise ValueError(f"{k}={v!r} must be a finite number")
-            envs.paper_constraints(self.robot, **self.limits)
+            if "symmetry" in self.limits:
+                if not self.symmetry:
+                    raise ValueError("symmetry: a limit is given but the constraint is off "
+                                     "(--symmetry false)")  # fmt: skip
+                if not self.limits["symmetry"] > 0:
+                    raise ValueError(f"symmetry={self.limits['symmetry']!r} must be > 0 (the "
+                                     "cost is a mean absolute action difference)")  # fmt: skip
+            envs.paper_constraints(self.robot, include_symmetry=True, **self.limits)
         except (ValueError, TypeError, KeyError) as err:
             raise ValueError(f"TeacherConfig.limits: {str(err).strip(chr(39))}") from None
         return self
+
+    def env_limits(self) -> dict[str, float]:
+        """The limit overrides of the 10 env-measured constraints (``limits`` less symmetry)."""
+        return {k: v for k, v in self.limits.items() if k != "symmetry"}
+
+    def symmetry_limit(self) -> float | None:
+        """The symmetry constraint's limit (the paper's 0.1 unless overridden); ``None`` with
+        ``symmetry`` off. (Only the IPO methods optimise it; evaluations report it for every run.)"""
+        if not self.symmetry:
+            return None
+        cs = envs.paper_constraints(self.robot, include_symmetry=True, **self.limits)
+        return float(cs[cs.index("symmetry")].limit)
 
     def env_config(self, num_envs: int | None = None, seed: int | None = None):
         """The :class:`envs.LocomotionConfig` of this run's training env."""
@@ -349,7 +369,7 @@ PRESETS: dict[str, dict] = {
 def make_env(cfg: TeacherConfig, num_envs: int, seed: int) -> TransformedEnv:
     """The task with the paper's cost transform (costs [N, 10] under ``("next", "cost")``)."""
     base = envs.LeggedLocomotion(cfg.env_config(num_envs, seed))
-    return TransformedEnv(base, envs.paper_cost_transform(base, **cfg.limits))
+    return TransformedEnv(base, envs.paper_cost_transform(base, **cfg.env_limits()))
 
 
 def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, MultiHeadCostValue]:
@@ -391,10 +411,11 @@ def make_optimiser(cfg: TeacherConfig, actor, value, cost_value, core, constrain
     common = dict(gamma=cfg.gamma, critic_network=value)
     if not reward_only:
         common["cost_critic_network"] = cost_value
+    limit = cfg.symmetry_limit() if algo.startswith("ipo") else None
     symmetry = (
-        envs.symmetry_constraint(core, max_samples=cfg.symmetry_samples or None)
-        if cfg.symmetry and algo.startswith("ipo")
-        else None
+        None
+        if limit is None
+        else envs.symmetry_constraint(core, limit=limit, max_samples=cfg.symmetry_samples or None)
     )
     first_order = dict(lr=cfg.policy_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches)
     trust = dict(max_kl=cfg.max_kl, fvp_subsample=cfg.fvp_subsample, cg_iters=cfg.cg_iters)

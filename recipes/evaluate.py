@@ -79,11 +79,12 @@ def main(argv: list[str] | None = None) -> Path:
     symmetry = None
     extra = ()
     if kind == "teacher" and tcfg.symmetry:
-        symmetry = envs.symmetry_constraint(make_env(tcfg, 1, 0).base_env.core)
+        core = make_env(tcfg, 1, 0).base_env.core
+        symmetry = envs.symmetry_constraint(core, limit=tcfg.symmetry_limit())
     if kind == "student":
         extra = (InitTracker(), actor.make_tensordict_primer())
     result = evaluate_policy(actor, base_cfg, num_envs=args.num_envs, seconds=args.seconds, seed=seed,
-                             limits=tcfg.limits, symmetry=symmetry, env_transforms=extra,
+                             limits=tcfg.env_limits(), symmetry=symmetry, env_transforms=extra,
                              terrain_curriculum_state=reached)  # fmt: skip
     out = RunFolder(args.run_dir / "evaluation")
     out.name = args.run_dir.name
@@ -91,7 +92,7 @@ def main(argv: list[str] | None = None) -> Path:
     (out.path / "eval.json").write_text(
         json.dumps({"kind": kind, "seed": seed, **result}, indent=2)
     )
-    constraints = envs.paper_constraints(tcfg.robot, **tcfg.limits)
+    constraints = envs.paper_constraints(tcfg.robot, **tcfg.env_limits())
     import dataclasses
 
     report_cfg = dataclasses.replace(tcfg, seed=getattr(rcfg, "seed", tcfg.seed), eval_envs=args.num_envs,
@@ -110,7 +111,7 @@ def main(argv: list[str] | None = None) -> Path:
     report = write_report(out, report_cfg, constraints, result,
                           MetricsLog(args.run_dir / "metrics.csv", torchrl_loggers=False),
                           actor=video_actor, env_config=base_cfg, title=f"{kind.capitalize()} evaluation",
-                          symmetry_limit=0.1 if symmetry is not None else None,
+                          symmetry_limit=symmetry.limit if symmetry is not None else None,
                           command_response=probes, probe_seconds=(args.probe_seconds, settle))  # fmt: skip
     print("\n".join(command_response_table(probes)))
     print(f"{kind} {args.run_dir}: tracking error {result['tracking_error']:.4f}; report {report}")

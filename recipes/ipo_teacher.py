@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> Path:
 
     env = make_env(cfg, cfg.num_envs, cfg.seed)
     base, core = env.base_env, env.base_env.core
-    constraints = envs.paper_constraints(cfg.robot, **cfg.limits)
+    constraints = envs.paper_constraints(cfg.robot, **cfg.env_limits())
     actor, value, cost_value = make_agent(cfg, core)
     loss, updater, symmetry = make_optimiser(cfg, actor, value, cost_value, core, constraints)
     reward_only = cfg.algorithm in ("trpo", "ppo")
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> Path:
         # on a curriculum: the terrain its caps have reached, not a fresh curriculum's flat tiles
         reached = base.core.curriculum.state_dict() if base.core.curriculum is not None else None
         return evaluate_policy(actor, base.config, num_envs=num_envs, seconds=cfg.eval_seconds,
-                               seed=cfg.seed + 1000, limits=cfg.limits, symmetry=symmetry,
+                               seed=cfg.seed + 1000, limits=cfg.env_limits(), symmetry=symmetry,
                                terrain_curriculum_state=reached)  # fmt: skip
 
     # an update that leaves NaN/inf behind is undone (the batch is dropped) and counted
@@ -318,7 +318,7 @@ def main(argv: list[str] | None = None) -> Path:
         metrics,
         actor=actor if cfg.video else None,
         env_config=base.config,
-        symmetry_limit=0.1 if symmetry is not None else None,
+        symmetry_limit=symmetry.limit if symmetry is not None else None,
         video_seconds=cfg.video_seconds,
         command_response=probes,
         probe_seconds=(cfg.probe_seconds, cfg.probe_settle_s),

@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> Path:
     env = student_env(tcfg, student, cfg.num_envs, cfg.seed)
     base = env.base_env
     opt = torch.optim.Adam(student.parameters(), lr=cfg.lr)
-    constraints = envs.paper_constraints(tcfg.robot, **tcfg.limits)
+    constraints = envs.paper_constraints(tcfg.robot, **tcfg.env_limits())
     metrics = MetricsLog(run.path / "metrics.csv")
     it, steps, elapsed = 0, 0, 0.0
     td = env.reset()
@@ -185,10 +185,12 @@ def main(argv: list[str] | None = None) -> Path:
     torch.set_num_threads(1)
     extra = lambda: [InitTracker(), student.make_tensordict_primer()]  # noqa: E731
     final = evaluate_policy(student, base.config, num_envs=cfg.eval_envs, seconds=cfg.eval_seconds,
-                            seed=tcfg.seed + 1000, limits=tcfg.limits, env_transforms=extra())  # fmt: skip
-    symmetry = envs.symmetry_constraint(base.core) if tcfg.symmetry else None
+                            seed=tcfg.seed + 1000, limits=tcfg.env_limits(), env_transforms=extra())  # fmt: skip
+    symmetry = (
+        envs.symmetry_constraint(base.core, limit=tcfg.symmetry_limit()) if tcfg.symmetry else None
+    )
     teacher_eval = evaluate_policy(teacher, base.config, num_envs=cfg.eval_envs, seconds=cfg.eval_seconds,
-                                   seed=tcfg.seed + 1000, limits=tcfg.limits, symmetry=symmetry)  # fmt: skip
+                                   seed=tcfg.seed + 1000, limits=tcfg.env_limits(), symmetry=symmetry)  # fmt: skip
     final["teacher/tracking_error"] = teacher_eval["tracking_error"]
     final["tracking_error_ratio"] = final["tracking_error"] / max(
         teacher_eval["tracking_error"], 1e-9
