@@ -61,8 +61,13 @@ def test_a_failed_write_leaves_the_previous_checkpoint(tmp_path, monkeypatch):
 
 def test_run_metadata_names_versions_and_commit():
     meta = run_metadata()
-    assert meta["versions"]["torch"] == torch.__version__.split("+")[0] or meta["versions"]["torch"]
-    assert meta["versions"]["torchrl"] and meta["versions"]["mujoco"]
+    import mujoco
+    import torchrl
+
+    # the installed distributions' versions, as each package reports its own
+    assert meta["versions"]["torch"] == torch.__version__
+    assert meta["versions"]["torchrl"] == torchrl.__version__
+    assert meta["versions"]["mujoco"] == mujoco.__version__
     assert meta["git_commit"] is None or len(meta["git_commit"]) == 40
     json.dumps(meta)  # JSON-friendly
 

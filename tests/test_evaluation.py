@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import envs
-from envs.evaluation import evaluate_policy, traversability
+from envs.evaluation import evaluate_policy, tracking_error_parts, traversability
 from envs.report import constraint_line, plot_run
 from torchrl_cmdp.modules import TeacherActor
 
@@ -19,6 +19,21 @@ def test_traversability_hand_values():
     assert math.isclose(half, 0.5, abs_tol=1e-7)
     assert traversability(c[:1], torch.tensor([[-1.0, 0.0, 0.0]])) == 0.0  # backwards = no progress
     assert math.isnan(traversability(c[2:], torch.zeros(1, 3)))
+
+
+def test_tracking_error_parts_tell_the_three_axes_apart():
+    from tensordict import TensorDict
+
+    # two steps; each axis off by its own amount, and the unused components (v_z, ω_x, ω_y) large
+    cmd = torch.tensor([[1.0, 0.5, -1.0], [0.0, 0.0, 0.0]])
+    lin = torch.tensor([[0.7, 0.5, 9.0], [0.0, -0.2, 9.0]])
+    ang = torch.tensor([[9.0, 9.0, -1.0], [9.0, 9.0, 0.5]])
+    sig = TensorDict({"command": cmd, "base_lin_vel": lin, "base_ang_vel": ang}, [2])
+    parts = tracking_error_parts(sig)
+    # by hand: v_x (0.3² + 0) / 2, v_y (0 + 0.2²) / 2, ω_z (0 + 0.5²) / 2
+    assert parts["tracking_error/vx"] == pytest.approx(0.045)
+    assert parts["tracking_error/vy"] == pytest.approx(0.02)
+    assert parts["tracking_error/wz"] == pytest.approx(0.125)
 
 
 def test_standing_policy_scores_the_command_distribution_and_satisfies_static_constraints():

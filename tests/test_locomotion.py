@@ -119,6 +119,12 @@ def test_gait_cost_follows_swing_iff_sin_phase_negative():
         # standing: every foot is in contact, so the cost is the fraction of legs meant to swing
         if out["signals"]["foot_contact"].all():
             assert float(term(_signals_td(out))[0]) == pytest.approx(swing.mean())
+    # With trot offsets half the legs are always meant to swing, so all feet down (or all up)
+    # scores 0.5 either way; a mixed contact set tells "differs" from "agrees" apart: legs
+    # (FL, FR, RL, RR) touching (1, 1, 1, 0) against desired (1, 0, 0, 1) differ on 3 of 4.
+    out["signals"]["foot_contact"] = np.array([[True, True, True, False]])
+    out["signals"]["desired_contact"] = np.array([[True, False, False, True]])
+    assert float(term(_signals_td(out))[0]) == 0.75
 
 
 @pytest.mark.parametrize("robot", ["go1", "anymal_c", "biped"])

@@ -94,6 +94,34 @@ def test_randomised_pd_gains_produce_the_sampled_actuator_force():
         np.testing.assert_allclose(d.actuator_force[acts], want, rtol=1e-9, atol=1e-9)
 
 
+def test_the_simulation_steps_each_env_with_its_own_model():
+    # The per-env model arrays being right (above) is not enough: the physics must use them. Each
+    # env's step is replayed with plain mj_step on that env's randomised model and on the nominal
+    # one; the env must match the first, and differ from the second.
+    core = _core(DomainRandomization(kp_scale=(0.5, 1.5), kd_scale=(0.5, 1.5), damping=(0.1, 0.5)))
+    full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    rng = np.random.default_rng(0)
+    differs = 0
+    for _ in range(3):
+        start = core.state.copy()
+        core.step(rng.normal(size=(N, core.nj)))
+        ctrl = core._ctrl.copy()  # the PD targets of each substep
+        for i in range(N):
+            ends = []
+            for m in (core._dr.models[i], core.model):
+                d = mujoco.MjData(m)
+                mujoco.mj_setState(m, d, start[i], full)
+                for k in range(core.cfg.decimation):
+                    d.ctrl[:] = ctrl[i, k]
+                    mujoco.mj_step(m, d)
+                end = np.empty(mujoco.mj_stateSize(m, full))
+                mujoco.mj_getState(m, d, end, full)
+                ends.append(end)
+            np.testing.assert_allclose(core.state[i], ends[0], rtol=0, atol=1e-10)
+            differs += not np.allclose(core.state[i], ends[1], rtol=0, atol=1e-6)
+    assert differs == 3 * N  # with gains ×0.5–1.5 no env moves as the nominal robot would
+
+
 def test_ground_friction_is_the_privileged_friction():
     core = _core(DomainRandomization(ground_friction=(0.3, 1.5)))
     obs = core.reset()

@@ -5,6 +5,7 @@ import csv
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -41,12 +42,11 @@ def _assert_same_metrics(a: Path, b: Path):
         for k in x:
             if k in TIMING or k.startswith("opt/fvp") or x[k] == "":
                 continue
-            vx, vy = float(x[k]), float(y[k])
-            assert math.isclose(vx, vy, rel_tol=1e-6, abs_tol=1e-6), (x["iteration"], k, vx, vy)
+            # bit-identical, as the README promises: the same float64 prints the same digits
+            assert x[k] == y[k], (x["iteration"], k, x[k], y[k])
     ea = json.loads((a / "eval.json").read_text())
     eb = json.loads((b / "eval.json").read_text())
-    for k in ea:
-        assert math.isclose(ea[k], eb[k], rel_tol=1e-6, abs_tol=1e-6), (k, ea[k], eb[k])
+    assert ea == eb
 
 
 @pytest.fixture(scope="module")
@@ -107,10 +107,19 @@ def test_sigkill_then_resume_equals_the_uninterrupted_run(reference_run, tmp_pat
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert len(_rows(run)) < 6 and not (run / "eval.json").exists()
+    import envs  # noqa: F401
+    from torchrl_cmdp.checkpoint import load_checkpoint
+
+    at = load_checkpoint(run / "checkpoints" / "latest.pt")["iteration"]
+    assert at >= 2
     res = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run)], env=_env(),
                          capture_output=True, text=True, timeout=600)  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
-    assert "resumed" in res.stdout
+    # it continued from the checkpoint: a silent restart from iteration 0 would end with the same
+    # metrics (the run is deterministic), so count what this process trained
+    assert f"at iteration {at} " in res.stdout, res.stdout[-2000:]
+    trained = re.findall(r"^\s*(\d+) err vx/vy/wz", res.stdout, flags=re.M)
+    assert [int(i) for i in trained] == list(range(at + 1, 7)), trained
     _assert_same_metrics(reference_run, run)
 
 

@@ -42,7 +42,8 @@ def test_terrain_height_equals_mujoco_ray_under_each_env():
             m, d, np.array([p[0], p[1], 5.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid
         )
         assert geomid[0] == floor
-        assert 5.0 - dist == pytest.approx(h, abs=0.01)
+        # the same triangulated surface MuJoCo collides with: float32 hfield data, ~1e-7 m apart
+        assert 5.0 - dist == pytest.approx(h, abs=1e-5)
     assert ours.std() > 0.01  # the stage-9 mix is far from flat
 
 
