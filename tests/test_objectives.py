@@ -163,6 +163,61 @@ def test_p3o_penalty_hand_value_and_pplag_multipliers(actor):
         P3OLoss(actor, CS, kappa=[1.0, 2.0, 3.0])
 
 
+def _batch_with_ratios(actor, ratio, adv, cadv, cost):
+    """4 states whose likelihood ratios π_θ/π_i are exactly ``ratio`` (old log-probs shifted)."""
+    g = torch.Generator().manual_seed(4)
+    with torch.no_grad():
+        td = actor(TensorDict({"observation": torch.randn(4, 3, generator=g).double()}, [4]))
+        logp = actor.get_dist(td.select("observation")).log_prob(td["action"])
+    d = torch.float64
+    td["action_log_prob"] = logp - torch.tensor(ratio, dtype=d).log()
+    td["advantage"] = torch.tensor(adv, dtype=d)[:, None]
+    td["cost_advantage"] = torch.tensor(cadv, dtype=d)
+    td["next", "cost"] = torch.tensor(cost, dtype=d).expand(4, 2).clone()
+    return td
+
+
+# ρ = (0.5, 0.9, 1.1, 1.5) with ε = 0.2: the first and last samples sit outside the clip range on
+# either side. Reward surrogate by hand: min(ρA, clip(ρ)A) = (0.5, −0.9, −1.1, 1.2) → mean −0.075.
+# Cost surrogates max(ρA_C, clip(ρ)A_C): column 0 (0.8, 0.9, −1.1, −1.2) → −0.15; column 1
+# (−0.1, 0.045, 0.22, 0) → 0.04125.
+RATIO, ADV = [0.5, 0.9, 1.1, 1.5], [1.0, -1.0, -1.0, 1.0]
+CADV = [[1.0, -0.2], [1.0, 0.05], [-1.0, 0.2], [-1.0, 0.0]]
+
+
+def test_clipped_ipo_hand_values_away_from_ratio_one(actor):
+    td = _batch_with_ratios(actor, RATIO, ADV, CADV, [0.05, 0.3])
+    loss = IPOLoss(actor, CS, gamma=GAMMA, clip_epsilon=0.2, normalize_advantage=False)
+    out = loss(td)
+    assert float(out["surrogate_reward"]) == pytest.approx(-0.075)
+    # Ĵ = E[c]/(1−γ) + pessimistic term/(1−γ) = (0.5 − 1.5, 3.0 + 0.4125); d_i = (1.0, 5.0)
+    torch.testing.assert_close(out["surrogate_cost"], torch.tensor([-1.0, 3.4125]).double())
+    torch.testing.assert_close(out["barrier_arg"], torch.tensor([2.0, 1.5875]).double())
+    expected = -(-0.075 + (torch.tensor([2.0, 1.5875]).double().log() / 100).sum())
+    torch.testing.assert_close(out["loss_objective"], expected)
+    assert float(out["clip_fraction"]) == 0.5
+
+
+def test_p3o_and_pid_lagrangian_hand_values_away_from_ratio_one(actor):
+    # per-step costs (0.05, 0.7) against D = (0.1, 0.5): the second is violated by 0.2
+    td = _batch_with_ratios(actor, RATIO, ADV, CADV, [0.05, 0.7])
+    p3o = P3OLoss(actor, CS, gamma=GAMMA, kappa=[20.0, 5.0], normalize_advantage=False)
+    out = p3o(td)
+    # penalty argument = pessimistic term + E[c] − D = (−0.15 − 0.05, 0.04125 + 0.2)
+    torch.testing.assert_close(out["penalty_arg"], torch.tensor([-0.2, 0.24125]).double())
+    assert float(out["loss_objective"].detach()) == pytest.approx(0.075 + 5 * 0.24125)
+
+    lag = PPOLagLoss(actor, CS, gamma=GAMMA, multiplier_lr=0.5, multiplier_kp=2.0,
+                     normalize_advantage=False)  # fmt: skip
+    # gap (−0.05, 0.2): integral max(0, 0.5·gap) = (0, 0.1); λ = max(0, I + 2·gap) = (0, 0.5)
+    torch.testing.assert_close(lag.update_multipliers(td), torch.tensor([0.0, 0.5]))
+    # Lagrangian advantage (A − 0.5·A_C1)/1.5 = (1.1, −1.025, −1.1, 1)/1.5; clipped surrogate by
+    # hand: (0.36667, −0.615, −0.80667, 0.8) → mean −0.06375
+    assert float(lag(td)["loss_objective"].detach()) == pytest.approx(0.06375)
+    # the integral accumulates, the proportional term does not: I = (0, 0.2), λ = (0, 0.6)
+    torch.testing.assert_close(lag.update_multipliers(td), torch.tensor([0.0, 0.6]))
+
+
 def test_cpo_surrogates_have_gradients(actor):
     td = _batch(actor)
     out = CPOLoss(actor, CS, gamma=GAMMA)(td)
