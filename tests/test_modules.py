@@ -105,6 +105,35 @@ def test_student_gru_carries_hidden_state_like_torch_gru():
     torch.testing.assert_close(torch.cat(latents), to_latent(seq[0]), atol=1e-5, rtol=1e-5)
 
 
+def test_student_training_mode_restarts_the_gru_where_an_episode_starts_inside_a_chunk():
+    # Distillation trains on [envs, T] chunks in recurrent mode. Env 0 starts an episode at steps
+    # 0 and 3 (the primer wrote a zero hidden state there); env 1's chunk continues an episode,
+    # so its GRU must start from the hidden state carried at step 0. Elsewhere the stored hidden
+    # states are junk the GRU must not read (it runs its own recurrence through the chunk).
+    from torchrl.modules import set_recurrent_mode
+
+    torch.manual_seed(0)
+    student = StudentActor(obs_dim=5, action_dim=2, latent_dim=3, hidden_size=8, actor_cells=[16])
+    gru_module, to_latent = student.module[0].module[0], student.module[0].module[1].module
+    obs = torch.randn(2, 6, 5)
+    is_init = torch.zeros(2, 6, 1, dtype=torch.bool)
+    is_init[0, 0] = is_init[0, 3] = True
+    hidden = 10 * torch.randn(2, 6, 1, 8)
+    hidden[0, 0] = hidden[0, 3] = 0.0
+    h0 = hidden[1, 0].clone()
+    td = TensorDict(
+        {"observation": obs, "is_init": is_init, "student_hidden_state": hidden}, [2, 6]
+    )
+    with set_recurrent_mode(True):
+        latent = student(td)["student_latent"]
+    ref = torch.nn.GRU(5, 8, batch_first=True)
+    ref.load_state_dict(gru_module.gru.state_dict())
+    zero = torch.zeros(1, 1, 8)
+    for env, a, b, start in [(0, 0, 3, zero), (0, 3, 6, zero), (1, 0, 6, h0[None])]:
+        seq, _ = ref(obs[env : env + 1, a:b], start)
+        torch.testing.assert_close(latent[env, a:b], to_latent(seq[0]), atol=1e-5, rtol=1e-5)
+
+
 def test_teacher_actor_std_floor_clamps_and_stops_the_std_gradient():
     from tensordict import TensorDict
 

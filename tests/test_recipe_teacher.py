@@ -335,3 +335,35 @@ def test_non_finite_updates_in_a_row_stop_the_run_with_the_last_finite_checkpoin
 
     ck = load_checkpoint(tmp_path / "nan" / "checkpoints" / "latest.pt")
     assert all(torch.isfinite(v).all() for v in ck["actor"].values() if v.is_floating_point())
+
+
+def test_student_sigterm_and_resume_equals_the_uninterrupted_distillation(reference_run, tmp_path):
+    student = ROOT / "recipes" / "student.py"
+
+    def cmd(name, *extra):
+        return [sys.executable, str(student), str(reference_run), "--preset", "smoke",
+                "--output-dir", str(tmp_path), "--run-name", name, *extra]  # fmt: skip
+
+    ref = subprocess.run(cmd("whole"), env=_env(), capture_output=True, text=True, timeout=600)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    run = tmp_path / "stopped"
+    proc = subprocess.Popen(cmd("stopped"), env=_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    _wait_for_rows(proc, run, 1)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    done = len(_rows(run))
+    assert 1 <= done < 4 and not (run / "eval.json").exists()
+    res = subprocess.run([sys.executable, str(student), "--resume", str(run)], env=_env(),
+                         capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert f"at iteration {done} " in res.stdout, res.stdout[-2000:]
+    whole, resumed = _rows(tmp_path / "whole"), _rows(run)
+    assert len(whole) == len(resumed) == 4
+    for x, y in zip(whole, resumed):
+        for k in x:
+            if k not in TIMING:
+                assert x[k] == y[k], (x["iteration"], k, x[k], y[k])
+    ea, eb = (json.loads((r / "eval.json").read_text()) for r in (tmp_path / "whole", run))
+    assert ea == eb
