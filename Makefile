@@ -4,7 +4,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install test test-all lint demo train
+.PHONY: install test test-all lint demo train mutation
 
 install: $(BIN)/.installed
 
@@ -31,3 +31,8 @@ demo: install
 
 train: install
 	$(BIN)/python recipes/ipo_teacher.py
+
+# Mutation testing of the paper's math (slow; not in CI): benchmarks/results/mutation/
+mutation: install
+	$(BIN)/pip install -q "mutmut>=3.10,<4"
+	$(BIN)/python benchmarks/mutation_report.py

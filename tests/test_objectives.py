@@ -55,6 +55,23 @@ def test_adaptive_threshold_hand_values():
         AdaptiveThreshold(torch.tensor([1.0]), alpha=-1)
 
 
+def test_adaptive_threshold_edges_batched_returns_and_bad_limits():
+    assert AdaptiveThreshold(torch.tensor([1.0])).alpha == 0.02  # the paper's α by default
+    th = AdaptiveThreshold(torch.tensor([2.5, -7.0]), alpha=0.0)  # α = 0 allowed: max(d, J)
+    torch.testing.assert_close(th(torch.tensor([3.0, -8.0])), torch.tensor([3.0, -7.0]))
+    # a batch of cost returns [B, K] (one per sample of a batch) is thresholded row by row
+    batched = AdaptiveThreshold(torch.tensor([1.0, 2.0]), alpha=0.5)(torch.tensor([[0.0, 5.0]] * 3))
+    torch.testing.assert_close(batched, torch.tensor([[1.0, 6.0]] * 3))
+    with pytest.raises(ValueError, match=r"K mismatch .* \(3,\) for 2 limits"):
+        th(torch.zeros(3))
+    with pytest.raises(ValueError, match=r"'limits' must have shape \[K\], got \(1, 2\)"):
+        AdaptiveThreshold(torch.ones(1, 2))
+    with pytest.raises(ValueError, match="^AdaptiveThreshold: 'limits' must be finite.$"):
+        AdaptiveThreshold(torch.tensor([1.0, float("nan")]))
+    # stored as float32 whatever it was given in (a float64 config list or tensor)
+    assert AdaptiveThreshold(torch.tensor([1.0], dtype=torch.float64)).limits.dtype == torch.float32
+
+
 def test_ipo_objective_hand_value_at_old_policy(actor):
     td = _batch(actor)
     td["cost_advantage"] = td["cost_advantage"] - td["cost_advantage"].mean(0) + 0.001
