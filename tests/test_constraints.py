@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from torchrl_cmdp import AverageConstraint, ConstraintSet, ProbabilisticConstraint, discounted_limit
+from torchrl_cmdp.constraints import Constraint
 
 
 def _paper_like():
@@ -102,3 +103,73 @@ def test_empty_set_allowed_for_reward_only():
 def test_bad_gamma(gamma):
     with pytest.raises(ValueError, match="gamma"):
         _paper_like().discounted_limits(gamma)
+
+
+def test_set_protocol_equality_hash_slices_and_repr():
+    jp, cv = ProbabilisticConstraint("jp", 0.025), AverageConstraint("cv", 0.2, unit="m/s")
+    cs = ConstraintSet([jp, cv])
+    assert cs == ConstraintSet([jp, cv]) and hash(cs) == hash(ConstraintSet([jp, cv]))
+    assert cs != ConstraintSet([cv, jp]) and cs != [jp, cv]  # order matters; a list is not a set
+    assert len({cs, ConstraintSet([jp, cv]), ConstraintSet([cv])}) == 2
+    tail = cs[1:]
+    assert isinstance(tail, ConstraintSet) and tail.names == ["cv"] and tail[0] is cv
+    assert cs[5:].names == []  # an empty slice is a (reward-only) empty set, not an error
+    assert cs["cv"] is cv and cs[0] is jp and cs.index("cv") == 1
+    assert (
+        repr(cs) == "ConstraintSet([jp(probabilistic, ≤0.025 probability), cv(average, ≤0.2 m/s)])"
+    )
+    assert (
+        repr(ConstraintSet([AverageConstraint("h", -0.07)]))
+        == "ConstraintSet([h(average, ≤-0.07)])"
+    )
+    with pytest.raises(KeyError, match=r"no constraint named 'x'; names are \['jp', 'cv'\]"):
+        cs.index("x")
+
+
+def test_overrides_keep_kind_and_unit_and_may_empty_nothing():
+    cs = ConstraintSet(
+        [ProbabilisticConstraint("jp", 0.025), AverageConstraint("cv", 0.2, unit="m/s")]
+    )
+    new = cs.with_limits({"cv": 0.1})
+    assert [type(c) for c in new] == [ProbabilisticConstraint, AverageConstraint]
+    assert new["cv"].unit == "m/s" and new["cv"].limit == 0.1 and new["jp"].limit == 0.025
+    assert ConstraintSet([], allow_empty=True).with_limits({}).names == []
+    # an integer limit is stored as a float (JSON and torch both see 1.0)
+    assert isinstance(AverageConstraint("a", 1).limit, float)
+
+
+def test_from_dict_edge_cases_and_messages():
+    data = {
+        "constraints": [{"name": "p", "kind": "probabilistic", "limit": 0.1, "unit": "probability"}]
+    }
+    assert ConstraintSet.from_dict(data)["p"].unit == "probability"
+    # a probabilistic constraint's unit is always "probability", whatever a hand-edited file says
+    data["constraints"][0]["unit"] = "m"
+    assert ConstraintSet.from_dict(data)["p"].unit == "probability"
+    del data["constraints"][0]["unit"]  # and a file without the field is fine
+    assert ConstraintSet.from_dict(data)["p"].unit == "probability"
+    assert ConstraintSet.from_dict({"constraints": []}, allow_empty=True).names == []
+    with pytest.raises(
+        ValueError,
+        match=r"^ConstraintSet: field 'constraints' is empty; give at "
+        r"least one constraint \(or allow_empty=True for reward-only training\)\.$",
+    ):
+        ConstraintSet.from_dict({"constraints": []})
+    with pytest.raises(
+        ValueError, match=r"^ConstraintSet\.from_dict: missing field 'constraints'\.$"
+    ):
+        ConstraintSet.from_dict({})
+    with pytest.raises(
+        ValueError,
+        match=r"constraint 0 field 'kind' must be one of \['average', "
+        r"'probabilistic'\], got None",
+    ):
+        ConstraintSet.from_dict({"constraints": [{"name": "p", "limit": 0.1}]})
+    with pytest.raises(
+        ValueError, match=r"element 1 of 'constraints' must be a Constraint, got str"
+    ):
+        ConstraintSet([AverageConstraint("a", 1.0), "b"])
+    with pytest.raises(TypeError, match=r"^Use ProbabilisticConstraint or AverageConstraint\.$"):
+        Constraint("c", 0.1)
+    with pytest.raises(ValueError, match=r"field 'limit' must be a real number, got str '0\.1'"):
+        AverageConstraint("c", "0.1")
