@@ -177,6 +177,10 @@ def write(args, kills: list[dict], cmp: dict, ref_wall: float) -> None:
         f"`python benchmarks/soak.py --iterations {args.iterations} --num-envs {args.num_envs} "
         f"--kills {args.kills} --seed {args.seed}`.",
         "",
+        "Kill points are drawn over iterations (seeded): kill j waits until metrics.csv holds "
+        "k_j rows (k_j uniform over 2–98 % of the run) and a further random fraction of one "
+        "reference iteration, then sends SIGKILL; `--resume` follows at once.",
+        "",
         "| kill | at (s of the killed run's processes) | iteration running | checkpoint "
         "iteration | iterations redone |",
         "|---|---|---|---|---|",
