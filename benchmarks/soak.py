@@ -124,7 +124,6 @@ def killed(args, ref_wall: float) -> list[dict]:
                 proc.wait()
                 dt = time.monotonic() - t0
                 ran += dt
-                import envs  # noqa: F401  (registers the env state's dataclasses)
                 from torchrl_cmdp.checkpoint import load_checkpoint
 
                 path = run / "checkpoints" / "latest.pt"  # none yet: the next start is afresh

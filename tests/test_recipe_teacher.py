@@ -107,7 +107,6 @@ def test_sigkill_then_resume_equals_the_uninterrupted_run(reference_run, tmp_pat
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert len(_rows(run)) < 6 and not (run / "eval.json").exists()
-    import envs  # noqa: F401
     from torchrl_cmdp.checkpoint import load_checkpoint
 
     at = load_checkpoint(run / "checkpoints" / "latest.pt")["iteration"]
