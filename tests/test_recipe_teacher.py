@@ -358,11 +358,5 @@ def test_student_sigterm_and_resume_equals_the_uninterrupted_distillation(refere
                          capture_output=True, text=True, timeout=600)  # fmt: skip
     assert res.returncode == 0, res.stderr[-3000:]
     assert f"at iteration {done} " in res.stdout, res.stdout[-2000:]
-    whole, resumed = _rows(tmp_path / "whole"), _rows(run)
-    assert len(whole) == len(resumed) == 4
-    for x, y in zip(whole, resumed):
-        for k in x:
-            if k not in TIMING:
-                assert x[k] == y[k], (x["iteration"], k, x[k], y[k])
-    ea, eb = (json.loads((r / "eval.json").read_text()) for r in (tmp_path / "whole", run))
-    assert ea == eb
+    assert len(_rows(run)) == 4
+    _assert_same_metrics(tmp_path / "whole", run)
