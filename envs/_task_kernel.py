@@ -335,6 +335,7 @@ class CompiledTaskStep:
         )  # fmt: skip
         if core.curriculum is not None:  # (its arguments are copies: build them only then)
             core._track_traversability(command[:, :2], s[:, core._s_linvel][:, :2])
+        core._track_command_lag(command, base_lin_vel, base_ang_vel[:, 2])
         idx = core._resample_due_commands()
         if idx.size:
             obs[idx, :3] = core.command[idx]  # o_t carries the new command (the kernel: the old)

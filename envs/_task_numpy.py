@@ -68,6 +68,7 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
 
     # --- rewards
     core._track_traversability(core.command[:, :2], lin_vel_b[:, :2])
+    core._track_command_lag(core.command, lin_vel_b, ang_vel_b[:, 2])
     err_xy = ((core.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
     err_wz = (core.command[:, 2] - ang_vel_b[:, 2]) ** 2
     if cfg.tracking_kernel == "l2":

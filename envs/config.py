@@ -54,6 +54,12 @@ class LocomotionConfig:
     (re)sample; otherwise it is 0 — pure forward, lateral or turning commands then occur often
     (MuJoCo Playground's Go1 joystick keeps the components with (0.9, 0.25, 0.5)). (1, 1, 1):
     every component always drawn (the paper's uniform ranges)."""
+    command_focus: float = 0.0
+    """Probability that a (re)sampled command is single-axis on the axis the policy follows least
+    (``envs.command_curriculum.CommandFocus``: axis drawn ∝ its lag², the share of the commanded
+    motion not followed); 0: off (the paper's draws)."""
+    command_focus_halflife_steps: float = 250.0
+    """Half-life of the lag's running sums, in policy steps (250 ≈ 10 iterations of 24 steps)."""
     held_commands: tuple[tuple[float, float, float], ...] = ()
     """Non-empty: env i always gets command ``held_commands[i % len]`` (v_x, v_y, ω_z) instead of
     draws from the ranges — for held-command probes and videos (``envs.command_response``)."""
@@ -178,6 +184,8 @@ class LocomotionConfig:
                 lambda v: len(v) == 3 and all(finite(p) and 0 <= p <= 1 for p in v),
                 "must be 3 probabilities in [0, 1]",
             ),
+            "command_focus": number(0, 1, open_lo=False),
+            "command_focus_halflife_steps": number(1, open_lo=False),
             "held_commands": (tuple, None, "must be a tuple of (v_x, v_y, ω_z) triples"),
             "gait_frequency": number(0, 10),
             "phase_offsets": (

@@ -24,6 +24,7 @@ from mujoco import rollout
 
 from envs import _task_kernel
 from envs._task_numpy import task_step_numpy
+from envs.command_curriculum import CommandFocus
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
 from envs.measures import command_progress, gravity_in_body
 from envs.randomization import Randomizer, observation_noise_scale
@@ -156,6 +157,11 @@ class LocomotionCore:
 
         # --- dynamic state
         self.rng = np.random.default_rng(config.seed)
+        self.command_focus = (
+            CommandFocus(config.command_focus, config.command_focus_halflife_steps)
+            if config.command_focus > 0 and not config.held_commands
+            else None
+        )
         self.state = np.tile(self._home_state, (N, 1))
         self.sensordata = np.zeros((N, m.nsensordata))
         self.command = np.zeros((N, 3))
@@ -199,6 +205,8 @@ class LocomotionCore:
         out = {k: copy.deepcopy(getattr(self, k)) for k in self.DYNAMIC_STATE}
         out["rng"] = copy.deepcopy(self.rng.bit_generator.state)
         out["tiles"] = self.tiles.state_dict() if self.tiles is not None else None
+        focus = self.command_focus
+        out["command_focus"] = focus.state_dict() if focus is not None else None
         out["shape"] = (self.N, self.nstate)
         return out
 
@@ -227,6 +235,8 @@ class LocomotionCore:
                 setattr(self, k, copy.deepcopy(state[k]))
         self.rng.bit_generator.state = copy.deepcopy(state["rng"])
         self._dr.apply(self.randomization, np.arange(self.N))  # the models follow the values
+        if self.command_focus is not None and state.get("command_focus") is not None:
+            self.command_focus.load_state_dict(state["command_focus"])
         if (
             self.tiles is not None and state.get("tiles") is not None
         ):  # rebuilt from (type, stage, episode)
@@ -342,6 +352,12 @@ class LocomotionCore:
             self.trav_sum += np.where(moving, progress, 0.0)
             self.trav_count += moving
 
+    def _track_command_lag(self, command: np.ndarray, lin_vel: np.ndarray, yaw_rate: np.ndarray):
+        """Feeds the command curriculum this step's commands and tracked body velocities."""
+        if self.command_focus is not None:
+            tracked = np.concatenate([lin_vel[:, :2], yaw_rate.reshape(-1, 1)], axis=1)
+            self.command_focus.update(command, tracked)
+
     def _resample_due_commands(self) -> np.ndarray:
         """Draws new commands where their resample time has come; returns those rows. They take
         effect from the next observation on (r_t used the command in o_t)."""
@@ -368,6 +384,8 @@ class LocomotionCore:
         if any(p < 1 for p in c.command_keep_prob):  # (no draw at the default: same RNG stream)
             keep = self.rng.random((idx.size, 3)) < np.asarray(c.command_keep_prob)
             self.command[idx] *= keep
+        if self.command_focus is not None:
+            self.command[idx] = self.command_focus.sample(self.rng, self.command[idx], lo, hi)
 
     def _sense(self, idx: np.ndarray) -> np.ndarray:
         """Sensor readings of the freshly reset states ``idx``.

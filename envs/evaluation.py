@@ -117,7 +117,8 @@ def evaluate_policy(
     Args:
         policy: a TorchRL actor reading the env's keys (teacher or student).
         config: the training env's config; ``num_envs`` and ``seed`` are replaced, and commands
-            are drawn uniformly from its ranges (``command_keep_prob`` = 1: the paper's metric).
+            are drawn uniformly from its ranges (``command_keep_prob`` = 1, no ``command_focus``: the
+            paper's metric).
         num_envs, seconds: evaluation batch and horizon (paper metric: 64 envs × 10 s).
         seed: evaluation seed (fixed, so every checkpoint sees the same commands).
         limits: constraint-limit overrides used in training (for ``cost/<name>`` units only).
@@ -134,7 +135,8 @@ def evaluate_policy(
             f"evaluate_policy: 'seconds' > 0 and 'num_envs' ≥ 1, got {seconds}, {num_envs}."
         )
     # the metric is defined on the uniform command ranges, whatever mixture training drew from
-    cfg = replace(config, num_envs=num_envs, seed=seed, command_keep_prob=(1.0, 1.0, 1.0))
+    cfg = replace(config, num_envs=num_envs, seed=seed, command_keep_prob=(1.0, 1.0, 1.0),
+                  command_focus=0.0)  # fmt: skip
     base = LeggedLocomotion(cfg)
     curriculum = base.core.curriculum
     if terrain_curriculum_state is not None:

@@ -154,6 +154,11 @@ class TeacherConfig:
     command_keep_prob: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Probability that each training command component (v_x, v_y, ω_z) is drawn from its range,
     else 0 (``LocomotionConfig.command_keep_prob``). Evaluation always draws all three."""
+    command_focus: float = 0.0
+    """Probability that a training command is single-axis on the axis followed least (its lag²
+    picks it: ``envs.command_curriculum.CommandFocus``); 0: the paper's draws."""
+    command_focus_halflife_steps: float = 250.0
+    """Half-life of the lag measurement (policy steps)."""
     terrain: str = "flat"
     """``flat``, ``mixed`` (the five types) or one terrain type (``envs.terrain.TERRAINS``)."""
     terrain_curriculum: str = "curriculum"
@@ -328,6 +333,8 @@ class TeacherConfig:
             command_vy=as_tuple(self.command_vy),
             command_wz=as_tuple(self.command_wz),
             command_keep_prob=as_tuple(self.command_keep_prob),
+            command_focus=self.command_focus,
+            command_focus_halflife_steps=self.command_focus_halflife_steps,
             terrain=self.terrain,
             terrain_curriculum="off" if flat else self.terrain_curriculum,
             curriculum_threshold=self.curriculum_threshold,

@@ -1,0 +1,108 @@
+"""A command curriculum that trains the command axis the policy follows least.
+
+Measured on the Go1 teacher (``benchmarks/results/teacher_default/diagnostics/README.md``): with
+(v_x, v_y, ω_z) drawn together from their ranges, a policy learns the yaw rate by ~15 min, forward
+walking by ~30 min and lateral walking never — the lateral part of the tracking error stays at its
+standing value while the policy earns from the other two axes. A walker *does* learn to step
+sideways when lateral commands are most of what it is asked (a lateral-only stage), and keeps that
+gait when all commands return. :class:`CommandFocus` makes that staging automatic:
+
+* it measures, per axis a, the **lag** — the share of the commanded motion not followed,
+
+  .. math:: \\ell_a = \\frac{\\sum (c_a - v_a)^2}{\\sum c_a^2} \\in [0, 1]
+
+  (clipped), summed over envs and policy steps with an exponential forgetting of half-life
+  ``halflife_steps`` policy steps; 1 = standing still, 0 = perfect tracking;
+* at each command (re)sample, with probability ``focus`` the new command is a *single-axis*
+  command on axis a (the others 0), with a drawn with probability
+  ``ℓ_a^p / Σ_b ℓ_b^p``; otherwise the command is drawn as without the curriculum.
+
+Early on every axis lags and the focused commands are simple single-axis ones; once the yaw
+rate is learned the focus moves to the translations, and once forward walking is learned mostly
+to the lateral axis — the walker → lateral → all-axes chain of the diagnostics, driven by what
+the policy does instead of by wall time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["CommandFocus"]
+
+
+class CommandFocus:
+    """Per-axis tracking lag (exponentially forgotten) and the focused command draw.
+
+    Args:
+        focus: probability that a resampled command is single-axis on a lagging axis, in [0, 1].
+        halflife_steps: half-life of the lag's sums, in policy steps (of all envs at once), ≥ 1.
+        power: p in the axis weights ℓ_a^p (larger: the most lagging axis takes more of the focus).
+
+    Example:
+        >>> import numpy as np
+        >>> focus = CommandFocus(focus=0.5, halflife_steps=10)
+        >>> cmd = np.array([[1.0, 0.5, 1.0]])
+        >>> for _ in range(100):  # follows v_x and ω_z, ignores v_y
+        ...     focus.update(cmd, np.array([[1.0, 0.0, 1.0]]))
+        >>> focus.lag.round(3).tolist()
+        [0.0, 1.0, 0.0]
+        >>> focus.axis_weights().round(3).tolist()
+        [0.0, 1.0, 0.0]
+    """
+
+    AXES = ("vx", "vy", "wz")
+
+    def __init__(self, focus: float, halflife_steps: float, power: float = 2.0) -> None:
+        if not 0.0 <= focus <= 1.0:
+            raise ValueError(f"CommandFocus.focus: must lie in [0, 1], got {focus!r}")
+        if not halflife_steps >= 1:
+            raise ValueError(f"CommandFocus.halflife_steps: must be ≥ 1, got {halflife_steps!r}")
+        if not power > 0:
+            raise ValueError(f"CommandFocus.power: must be > 0, got {power!r}")
+        self.focus, self.power = float(focus), float(power)
+        self._decay = 0.5 ** (1.0 / halflife_steps)
+        # sums of (c − v)² and c² per axis; equal at the start: every axis lags fully
+        self.err_sq = np.ones(3)
+        self.cmd_sq = np.ones(3)
+
+    @property
+    def lag(self) -> np.ndarray:
+        """ℓ = Σ(c − v)² / Σc² per axis (v_x, v_y, ω_z), clipped to [0, 1]; 1 where no command
+        on that axis has been seen."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(self.cmd_sq > 1e-12, self.err_sq / self.cmd_sq, 1.0)
+        return np.clip(ratio, 0.0, 1.0)
+
+    def axis_weights(self) -> np.ndarray:
+        """Probability of each axis being the focused one: ℓ^p normalised (uniform if all 0)."""
+        w = self.lag**self.power
+        total = w.sum()
+        return w / total if total > 0 else np.full(3, 1.0 / 3.0)
+
+    def update(self, command: np.ndarray, velocity: np.ndarray) -> None:
+        """One policy step of every env: ``command`` and the tracked ``velocity`` (v_x, v_y, ω_z)
+        in the body frame, both ``[N, 3]``."""
+        self.err_sq = self._decay * self.err_sq + ((command - velocity) ** 2).sum(0)
+        self.cmd_sq = self._decay * self.cmd_sq + (command**2).sum(0)
+
+    def sample(
+        self, rng: np.random.Generator, command: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> np.ndarray:
+        """Replaces a random ``focus`` share of the drawn ``command`` rows ``[n, 3]`` by single-axis
+        commands (axis ∝ :meth:`axis_weights`, value uniform in that axis's ``[lo, hi]``)."""
+        n = command.shape[0]
+        focused = rng.random(n) < self.focus
+        axis = rng.choice(3, size=n, p=self.axis_weights())
+        value = rng.uniform(lo[axis], hi[axis])
+        out = command.copy()
+        rows = np.flatnonzero(focused)
+        out[rows] = 0.0
+        out[rows, axis[rows]] = value[rows]
+        return out
+
+    def state_dict(self) -> dict:
+        return {"err_sq": self.err_sq.copy(), "cmd_sq": self.cmd_sq.copy()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.err_sq = np.asarray(state["err_sq"], dtype=np.float64).copy()
+        self.cmd_sq = np.asarray(state["cmd_sq"], dtype=np.float64).copy()
