@@ -60,8 +60,10 @@ class TeacherConfig:
     """One of ipo-trpo, ipo-ppo, cpo, p3o, ppo-lag, trpo (reward only), ppo (reward only)."""
     seed: int = 0
     """Seed of torch, the env and the evaluation."""
-    budget_minutes: float = 45.0
-    """Wall-clock budget of training (evaluation and report come after it); 0 = no limit."""
+    budget_minutes: float = 60.0
+    """Wall-clock budget of training (evaluation and report come after it); 0 = no limit. 60, not
+    45: a policy that also walks sideways needs the walker first (benchmarks/results/
+    teacher_default/README.md, "Why the defaults")."""
     budget_steps: int = 0
     """Env-step budget; 0 = no limit. With both set, the first reached ends training. A
     step budget makes a run reproducible to the bit (a time budget depends on the machine)."""
@@ -138,8 +140,9 @@ class TeacherConfig:
     ``--limit symmetry=0.05``)."""
     tracking_kernel: str = "l2"
     """Command-tracking reward kernel: ``l2`` (paper default) or ``exp``."""
-    k_tracking: float = 10.0
-    """k_c of the tracking reward."""
+    k_tracking: float = 30.0
+    """k_c of the tracking reward (paper: 10). 30: with 10 the torque term outweighs what a first
+    lateral step earns, and the walker never learns one (evidence: "Why the defaults")."""
     k_smoothness: float = 0.06
     """k_s of the smoothness reward."""
     torque_scale: float = 0.5
@@ -154,9 +157,10 @@ class TeacherConfig:
     command_keep_prob: tuple[float, float, float] = (1.0, 1.0, 1.0)
     """Probability that each training command component (v_x, v_y, ω_z) is drawn from its range,
     else 0 (``LocomotionConfig.command_keep_prob``). Evaluation always draws all three."""
-    command_focus: float = 0.0
+    command_focus: float = 0.75
     """Probability that a training command is single-axis on the axis followed least (its lag²
-    picks it: ``envs.command_curriculum.CommandFocus``); 0: the paper's draws."""
+    picks it: ``envs.command_curriculum.CommandFocus``); 0: the paper's draws. Not in the paper:
+    with its draws no run learned lateral walking ("Why the defaults")."""
     command_focus_halflife_steps: float = 250.0
     """Half-life of the lag measurement (policy steps)."""
     terrain: str = "flat"
@@ -347,7 +351,12 @@ class TeacherConfig:
 
 # Values for fields that older runs' config.json lack, as those runs ran (``load_config``). Set
 # after the class: a mutable class attribute inside a dataclass body would be taken for a field.
-TeacherConfig.LEGACY_DEFAULTS = {"normalize_inputs": False, "std_decay_steps": 0}
+TeacherConfig.LEGACY_DEFAULTS = {
+    "normalize_inputs": False,
+    "std_decay_steps": 0,
+    "command_focus": 0.0,
+    "command_focus_halflife_steps": 250.0,
+}
 
 PRESETS: dict[str, dict] = {
     "default": {},

@@ -5,7 +5,7 @@ the env + the policy's mirror symmetry), a teacher actor (privileged MLP encoder
 Gaussian with state-independent std), a value critic and a multi-head cost critic, K-cost GAE,
 adaptive thresholds (α = 0.02) and a log barrier (t = 100) optimised by a TRPO step.
 
-    python recipes/ipo_teacher.py                          # default: 45 min on this 2-core machine
+    python recipes/ipo_teacher.py                          # default: 60 min on this 2-core machine
     python recipes/ipo_teacher.py --preset smoke           # ≤ 2 min, every artefact (CI)
     python recipes/ipo_teacher.py --algorithm p3o --seed 1 --budget-minutes 20
     python recipes/ipo_teacher.py --limit contact_velocity=0.1 --k-tracking 5
