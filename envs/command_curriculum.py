@@ -13,14 +13,17 @@ gait when all commands return. :class:`CommandFocus` makes that staging automati
 
   (clipped), summed over envs and policy steps with an exponential forgetting of half-life
   ``halflife_steps`` policy steps; 1 = standing still, 0 = perfect tracking;
-* at each command (re)sample, with probability ``focus`` the new command is a *single-axis*
-  command on axis a (the others 0), with a drawn with probability
-  ``ℓ_a^p / Σ_b ℓ_b^p``; otherwise the command is drawn as without the curriculum.
+* at each command (re)sample, with probability ``focus · (max_b ℓ_b − min_b ℓ_b)`` the new
+  command is a *single-axis* command on axis a (the others 0), a drawn with probability
+  ∝ ``(ℓ_a − min_b ℓ_b)^p``; otherwise the command is drawn as without the curriculum.
 
-Early on every axis lags and the focused commands are simple single-axis ones; once the yaw
-rate is learned the focus moves to the translations, and once forward walking is learned mostly
-to the lateral axis — the walker → lateral → all-axes chain of the diagnostics, driven by what
-the policy does instead of by wall time.
+The focus engages only when one axis is left behind the others: while every axis lags alike (the
+start) the commands are the paper's; once the yaw rate is learned the focused commands are forward
+and lateral ones, once forward walking is learned mostly lateral ones, and when the three axes are
+followed alike the curriculum falls silent — the walker → lateral → all-axes chain of the
+diagnostics, driven by what the policy does instead of by wall time. (Single-axis commands from the
+start halve each axis's share of the batch: ``--command-keep-prob 0.5 1 0.5`` learned the yaw rate
+and forward walking later per env step than the paper's draws.)
 """
 
 from __future__ import annotations
@@ -34,7 +37,8 @@ class CommandFocus:
     """Per-axis tracking lag (exponentially forgotten) and the focused command draw.
 
     Args:
-        focus: probability that a resampled command is single-axis on a lagging axis, in [0, 1].
+        focus: the largest probability that a resampled command is single-axis (reached when one
+            axis is followed perfectly and another not at all), in [0, 1].
         halflife_steps: half-life of the lag's sums, in policy steps (of all envs at once), ≥ 1.
         power: p in the axis weights ℓ_a^p (larger: the most lagging axis takes more of the focus).
 
@@ -48,6 +52,8 @@ class CommandFocus:
         [0.0, 1.0, 0.0]
         >>> focus.axis_weights().round(3).tolist()
         [0.0, 1.0, 0.0]
+        >>> round(focus.focus_probability, 3)
+        0.5
     """
 
     AXES = ("vx", "vy", "wz")
@@ -73,9 +79,17 @@ class CommandFocus:
             ratio = np.where(self.cmd_sq > 1e-12, self.err_sq / self.cmd_sq, 1.0)
         return np.clip(ratio, 0.0, 1.0)
 
+    @property
+    def focus_probability(self) -> float:
+        """``focus · (max ℓ − min ℓ)``: 0 while the axes lag alike, ``focus`` at the extreme."""
+        lag = self.lag
+        return self.focus * float(lag.max() - lag.min())
+
     def axis_weights(self) -> np.ndarray:
-        """Probability of each axis being the focused one: ℓ^p normalised (uniform if all 0)."""
-        w = self.lag**self.power
+        """Probability of each axis being the focused one: ``(ℓ − min ℓ)^p`` normalised (uniform
+        when the axes lag alike, where nothing is focused anyway)."""
+        lag = self.lag
+        w = (lag - lag.min()) ** self.power
         total = w.sum()
         return w / total if total > 0 else np.full(3, 1.0 / 3.0)
 
@@ -88,10 +102,11 @@ class CommandFocus:
     def sample(
         self, rng: np.random.Generator, command: np.ndarray, lo: np.ndarray, hi: np.ndarray
     ) -> np.ndarray:
-        """Replaces a random ``focus`` share of the drawn ``command`` rows ``[n, 3]`` by single-axis
-        commands (axis ∝ :meth:`axis_weights`, value uniform in that axis's ``[lo, hi]``)."""
+        """Replaces a random :attr:`focus_probability` share of the drawn ``command`` rows
+        ``[n, 3]`` by single-axis commands (axis ∝ :meth:`axis_weights`, value uniform in that
+        axis's ``[lo, hi]``)."""
         n = command.shape[0]
-        focused = rng.random(n) < self.focus
+        focused = rng.random(n) < self.focus_probability
         axis = rng.choice(3, size=n, p=self.axis_weights())
         value = rng.uniform(lo[axis], hi[axis])
         out = command.copy()

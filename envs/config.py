@@ -55,9 +55,10 @@ class LocomotionConfig:
     (MuJoCo Playground's Go1 joystick keeps the components with (0.9, 0.25, 0.5)). (1, 1, 1):
     every component always drawn (the paper's uniform ranges)."""
     command_focus: float = 0.0
-    """Probability that a (re)sampled command is single-axis on the axis the policy follows least
-    (``envs.command_curriculum.CommandFocus``: axis drawn ∝ its lag², the share of the commanded
-    motion not followed); 0: off (the paper's draws)."""
+    """Command curriculum (``envs.command_curriculum.CommandFocus``): a (re)sampled command is
+    single-axis with probability ``command_focus × (max − min)`` of the axes' lags (the share of
+    the commanded motion not followed), on an axis drawn ∝ (lag − min lag)²; 0: off (the paper's
+    draws)."""
     command_focus_halflife_steps: float = 250.0
     """Half-life of the lag's running sums, in policy steps (250 ≈ 10 iterations of 24 steps)."""
     held_commands: tuple[tuple[float, float, float], ...] = ()

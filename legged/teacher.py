@@ -158,9 +158,9 @@ class TeacherConfig:
     """Probability that each training command component (v_x, v_y, ω_z) is drawn from its range,
     else 0 (``LocomotionConfig.command_keep_prob``). Evaluation always draws all three."""
     command_focus: float = 0.75
-    """Probability that a training command is single-axis on the axis followed least (its lag²
-    picks it: ``envs.command_curriculum.CommandFocus``); 0: the paper's draws. Not in the paper:
-    with its draws no run learned lateral walking ("Why the defaults")."""
+    """Command curriculum: up to this share of training commands is single-axis on the axes followed
+    worse than the best one (``envs.command_curriculum.CommandFocus``); 0: the paper's draws. Not
+    in the paper: with its draws no run learned lateral walking ("Why the defaults")."""
     command_focus_halflife_steps: float = 250.0
     """Half-life of the lag measurement (policy steps)."""
     terrain: str = "flat"

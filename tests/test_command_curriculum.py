@@ -22,9 +22,12 @@ def test_lag_matches_the_hand_computed_forgetting_sums():
     f.update(np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), np.array([[1.0, 0.0, 0.0]] * 2))
     # err² = (0.75, 0.25, 0.25) + (0, 0, 0); c² = (2.25, 0.25, 0.75) + (2, 0, 0)
     np.testing.assert_allclose(f.lag, [0.75 / 4.25, 1.0, 1 / 3])
-    # weights ∝ lag²
-    w = np.array([0.75 / 4.25, 1.0, 1 / 3]) ** 2
+    # weights ∝ (lag − min lag)², focus share = focus · (max − min)
+    lag = np.array([0.75 / 4.25, 1.0, 1 / 3])
+    w = (lag - lag.min()) ** 2
     np.testing.assert_allclose(f.axis_weights(), w / w.sum())
+    assert f.axis_weights()[0] == 0.0, "the best-followed axis is never focused"
+    assert f.focus_probability == pytest.approx(0.5 * (1.0 - 0.75 / 4.25))
 
 
 def test_lag_is_clipped_and_weights_stay_a_distribution():
@@ -33,8 +36,16 @@ def test_lag_is_clipped_and_weights_stay_a_distribution():
         f.update(np.array([[1.0, 0.5, 1.0]]), np.array([[-1.0, 0.5, 1.0]]))
     np.testing.assert_allclose(f.lag, [1.0, 0.0, 0.0], atol=1e-4)  # (the start sums decayed)
     np.testing.assert_allclose(f.axis_weights(), [1.0, 0.0, 0.0], atol=1e-6)
-    f.err_sq[:] = 0.0  # perfect on every axis: no preference
+    f.err_sq[:] = 0.0  # perfect on every axis: no preference, and no focus
     np.testing.assert_allclose(f.axis_weights(), [1 / 3] * 3)
+    assert f.focus_probability == 0.0
+
+
+def test_axes_that_lag_alike_leave_the_draws_as_they_are():
+    f = CommandFocus(focus=1.0, halflife_steps=10)  # the start: every axis lags fully
+    rng = np.random.default_rng(0)
+    drawn = rng.uniform(-1, 1, (1000, 3))
+    np.testing.assert_array_equal(f.sample(rng, drawn, -np.ones(3), np.ones(3)), drawn)
 
 
 @pytest.mark.parametrize(
@@ -104,6 +115,7 @@ def test_a_restored_env_continues_the_same_commands_and_lag():
     zeros = np.zeros((4, a.nj))
     for _ in range(30):
         a.step(zeros)
+    a.command_focus.err_sq *= np.array([0.01, 1.0, 1.0])  # as if v_x were followed: focus on
     b = envs.LocomotionCore(cfg)
     b.load_state_dict(a.state_dict())
     for _ in range(40):
@@ -111,8 +123,9 @@ def test_a_restored_env_continues_the_same_commands_and_lag():
         b.step(zeros)
         np.testing.assert_array_equal(a.command, b.command)
     np.testing.assert_array_equal(a.command_focus.err_sq, b.command_focus.err_sq)
+    assert a.command_focus.focus_probability > 0.3  # (the scaled sum is forgotten slowly)
     # 40 steps at 0.2 s resamples: focused single-axis commands did occur
-    assert ((a.command != 0).sum(1) == 1).any() or ((b.command != 0).sum(1) == 1).any()
+    assert ((a.command != 0).sum(1) == 1).any()
 
 
 def test_off_by_default_and_never_in_probes_or_evaluation():
