@@ -281,7 +281,7 @@ class CompiledTaskStep:
             qpos_idx, qvel_idx, core._ctrl_low, core._ctrl_high, core.torque_limits,
             ar(core._s_quat), ar(core._s_gyro), ar(core._s_linvel), ar(core._s_pos),
             core._s_fpos, core._s_fvel, core._s_touch, core._s_contact, core._contact_body_index,
-            core.phase_offsets, core.q_nominal, np.asarray(core._history_steps(), dtype=np.int64),
+            core.phase_offsets, core.q_nominal, np.asarray(core.layout.history, dtype=np.int64),
             (
                 cfg.policy_dt, cfg.sim_dt, cfg.gait_frequency, core.foot_radius, cfg.k_tracking,
                 float(cfg.tracking_kernel == "exp"), core.k_torque, cfg.k_smoothness,

@@ -237,20 +237,20 @@ def mirror_functions(
     too (lateral velocity, per-leg blocks swapped).
     """
     perm, sign, legs = _mirror_maps(core)
-    nj, nl, P = core.nj, core.nl, core.cfg.height_scan_points
+    nl, P = core.nl, core.layout.scan_points
     perm_t, sign_t, legs_t = (
         torch.as_tensor(perm),
         torch.as_tensor(sign, dtype=torch.float32),
         torch.as_tensor(legs),
     )
     vec_flip = {
-        "cmd": torch.tensor([1.0, -1.0, -1.0]),
-        "grav": torch.tensor([1.0, -1.0, 1.0]),
-        "ang": torch.tensor([-1.0, 1.0, -1.0]),
+        "command": torch.tensor([1.0, -1.0, -1.0]),
+        "gravity": torch.tensor([1.0, -1.0, 1.0]),
+        "linear": torch.tensor([1.0, -1.0, 1.0]),  # only v_y flips
+        "angular": torch.tensor([-1.0, 1.0, -1.0]),
     }
-    n_hist = len(core._history_steps())
-    n_bodies = len(core.contact_bodies)
     body_perm = torch.as_tensor(_partners(core.contact_bodies, allow_self=True))
+    scan_points = (-torch.arange(P)) % P  # the scan circle mirrored: point angle θ → −θ
 
     def joints(x):  # [..., nj]
         return x[..., perm_t.to(x.device)] * sign_t.to(x)
@@ -258,44 +258,38 @@ def mirror_functions(
     def per_leg(x, width=1):  # [..., nl*width]
         return x.reshape(*x.shape[:-1], nl, width)[..., legs_t.to(x.device), :].reshape(x.shape)
 
+    def scan(x):  # [..., nl*P]: partner leg, mirrored point
+        x = x.reshape(*x.shape[:-1], nl, P)[..., legs_t.to(x.device), :]
+        return x[..., scan_points.to(x.device)].reshape(*x.shape[:-2], nl * P)
+
+    def flip(signs):  # a vector block, componentwise signs
+        return lambda x: x * signs.to(x)
+
+    ops = {
+        "none": lambda x: x,
+        **{k: flip(f) for k, f in vec_flip.items()},
+        "joints": joints,
+        "legs": per_leg,
+        "bodies": lambda x: x[..., body_perm.to(x.device)],
+        "scan": scan,
+    }
+
+    def mirror(which: str):
+        blocks = core.layout.blocks(which)
+
+        def apply(v: torch.Tensor) -> torch.Tensor:
+            parts, i = [], 0
+            for b in blocks:  # the layout's blocks, in order, each by its mirror kind
+                parts.append(ops[b.mirror](v[..., i : i + b.width]))
+                i += b.width
+            return torch.cat(parts, -1)
+
+        return apply
+
     def mirror_action(a: torch.Tensor) -> torch.Tensor:
         return joints(a)
 
-    def mirror_observation(o: torch.Tensor) -> torch.Tensor:
-        parts, i = [], 0
-
-        def take(n):
-            nonlocal i
-            out = o[..., i : i + n]
-            i += n
-            return out
-
-        parts += [take(3) * vec_flip[k].to(o) for k in ("cmd", "grav", "ang")]
-        parts += [joints(take(nj)), joints(take(nj))]
-        for _ in range(n_hist):
-            parts += [joints(take(nj)), joints(take(nj))]
-        parts += [joints(take(nj)), joints(take(nj))]
-        parts += [per_leg(take(nl)), per_leg(take(nl))]
-        return torch.cat(parts, -1)
-
-    def mirror_privileged(p: torch.Tensor) -> torch.Tensor:
-        i = 0
-
-        def take(n):
-            nonlocal i
-            out = p[..., i : i + n]
-            i += n
-            return out
-
-        fric, height = take(1), take(1)
-        lin = take(3) * vec_flip["grav"].to(p)  # (1, −1, 1): only v_y flips
-        bodies = take(n_bodies)[..., body_perm.to(p.device)]
-        impulse, air, clear = per_leg(take(nl)), per_leg(take(nl)), per_leg(take(nl))
-        scan = take(nl * P).reshape(*p.shape[:-1], nl, P)[..., legs_t.to(p.device), :]
-        # the scan circle is mirrored too: point angle θ → −θ
-        idx = (-torch.arange(P, device=p.device)) % P
-        scan = scan[..., idx].reshape(*p.shape[:-1], nl * P)
-        return torch.cat([fric, height, lin, bodies, impulse, air, clear, scan], -1)
+    mirror_observation, mirror_privileged = mirror("observation"), mirror("privileged")
 
     def mirror_state(td: TensorDictBase) -> TensorDictBase:
         if "observation" in td.keys():

@@ -26,6 +26,7 @@ from envs import _task_kernel
 from envs._task_numpy import task_step_numpy
 from envs.command_curriculum import CommandFocus
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
+from envs.layout import TaskLayout
 from envs.measures import command_progress, gravity_in_body
 from envs.randomization import Randomizer, observation_noise_scale
 from envs.robots import (
@@ -131,6 +132,10 @@ class LocomotionCore:
         # geom → body incidence, so "any geom of the body in contact" is one matrix product
         self._geom_to_body = np.zeros((len(bodies), len(self.contact_bodies)))
         self._geom_to_body[np.arange(len(bodies)), self._contact_body_index] = 1.0
+        #: the declared order and widths of o_t and p_t (``envs.layout``)
+        self.layout = TaskLayout.build(self.nj, self.nl, self.contact_bodies,
+                                       config.height_scan_points, config.policy_dt)  # fmt: skip
+        self.obs_dim, self.priv_dim = self.layout.obs_dim, self.layout.priv_dim
         self.foot_radius = float(self.spec.foot_radius)
         ang = np.linspace(0, 2 * np.pi, config.height_scan_points, endpoint=False)
         self._scan_offsets = config.height_scan_radius * np.stack([np.cos(ang), np.sin(ang)], -1)
@@ -151,7 +156,7 @@ class LocomotionCore:
             # keeps the asset's fixed height range (and each per-env model gets its own tile)
             self.tiles.sync(self.model, self._dr.models, np.arange(N), self._floor)
         self._obs_noise = observation_noise_scale(
-            config.randomization.observation_noise, self.nj, self.nl, len(self._history_steps())
+            config.randomization.observation_noise, self.nj, self.nl, len(self.layout.history)
         )
         self._qpos0 = 1  # FULLPHYSICS: [time, qpos, qvel, act, ...]
 
@@ -168,7 +173,7 @@ class LocomotionCore:
         self.episode_time = np.zeros(N)
         self.step_count = np.zeros(N, dtype=np.int64)
         self.next_resample = np.zeros(N)
-        hist_len = self._history_steps()[-1] + 1
+        hist_len = self.layout.history[-1] + 1
         self.err_hist = np.zeros((N, hist_len, 2 * self.nj))  # [q_des − q, q̇] at past policy steps
         self.q_des_hist = np.zeros((N, 2, self.nj))  # q_des at t−1, t−2
         self.action_hist = np.zeros((N, 2, self.nj))  # a at t−1, t−2
@@ -180,7 +185,6 @@ class LocomotionCore:
         self.instability_count = 0
         self._last_obs: dict[str, np.ndarray] | None = None
         self._last_step: dict | None = None  # reward and signals of the last step
-        self.obs_dim, self.priv_dim = self._dims()
         # rollout's output buffers, reused every step (no per-step allocation)
         self._out_state = np.zeros((N, config.decimation, self.nstate))
         self._out_sens = np.zeros((N, config.decimation, m.nsensordata))
@@ -241,25 +245,6 @@ class LocomotionCore:
             self.tiles is not None and state.get("tiles") is not None
         ):  # rebuilt from (type, stage, episode)
             self.tiles.load_state_dict(state["tiles"], self.model, self._dr.models, self._floor)
-
-    # ------------------------------------------------------------------ layout
-    def _history_steps(self) -> list[int]:
-        # Paper: errors at −0.02/−0.04/−0.06 s, actions at −0.01/−0.02 s (100 Hz); at other rates
-        # the nearest whole policy steps (at least one step apart).
-        k = max(1, round(0.02 / self.cfg.policy_dt))
-        return [k, 2 * k, 3 * k]
-
-    def _dims(self) -> tuple[int, int]:
-        obs = 3 + 3 + 3 + 2 * self.nj + 3 * 2 * self.nj + 2 * self.nj + 2 * self.nl
-        priv = (
-            1
-            + 1
-            + 3
-            + len(self.contact_bodies)
-            + 3 * self.nl
-            + self.nl * self.cfg.height_scan_points
-        )
-        return obs, priv
 
     # ------------------------------------------------------------------ terrain
     @property
@@ -581,37 +566,35 @@ class LocomotionCore:
             body_contact = np.zeros((n, len(self.contact_bodies)), dtype=bool)
             foot_impulse = np.zeros((n, self.nl))
             foot_pos = s[:, self._s_fpos]
-        hist = self.err_hist[r][:, self._history_steps()].reshape(n, -1)
-        observation = np.concatenate(
-            [
-                self.command[r],
-                gravity_b,
-                ang_vel_b,
-                q - self.q_nominal,
-                dq,
-                hist,
-                self.action_hist[r].reshape(n, -1),
-                np.cos(phase),
-                np.sin(phase),
-            ],
-            -1,
-        )
+        nj, layout = self.nj, self.layout
+        hist = self.err_hist[r][:, list(layout.history)]  # [n, steps, (q_des − q, q̇)]
+        actions = self.action_hist[r]
+        observation = layout.concat("observation", {
+            "command": self.command[r],
+            "gravity": gravity_b,
+            "angular_velocity": ang_vel_b,
+            "joint_pos": q - self.q_nominal,
+            "joint_vel": dq,
+            **{f"joint_error_t-{k}": hist[:, i, :nj] for i, k in enumerate(layout.history)},
+            **{f"joint_vel_t-{k}": hist[:, i, nj:] for i, k in enumerate(layout.history)},
+            "action_t-1": actions[:, 0],
+            "action_t-2": actions[:, 1],
+            "phase_cos": np.cos(phase),
+            "phase_sin": np.sin(phase),
+        })  # fmt: skip
         observation = self._add_observation_noise(observation)
         scan_xy = foot_pos[:, :, None, :2] + self._scan_offsets  # [n, L, P, 2]
         scan = (foot_pos[:, :, None, 2] - self.terrain_height(scan_xy, rows)).reshape(n, -1)
-        privileged = np.concatenate(
-            [
-                self.randomization.ground_friction[r][:, None],
-                base_height[:, None],
-                lin_vel_b,
-                body_contact.astype(np.float64),
-                foot_impulse,
-                self.air_time[r],
-                self.clearance[r],
-                scan,
-            ],
-            -1,
-        )
+        privileged = layout.concat("privileged", {
+            "ground_friction": self.randomization.ground_friction[r][:, None],
+            "base_height": base_height[:, None],
+            "base_linear_velocity": lin_vel_b,
+            "body_contact": body_contact.astype(np.float64),
+            "foot_impulse": foot_impulse,
+            "air_time": self.air_time[r],
+            "foot_clearance": self.clearance[r],
+            "height_scan": scan,
+        })  # fmt: skip
         return {"observation": observation, "privileged": privileged}
 
 
