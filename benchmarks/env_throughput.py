@@ -229,7 +229,7 @@ def physics_breakdown(steps: int = 800, num_envs: int = 8) -> list[dict]:
             for k in range(steps):
                 if k % cfg.decimation == 0:  # one action per control step, as the env
                     a = rng.normal(0.0, 0.3, core.nj)
-                    d.ctrl[core._act_order] = core.q_nominal + cfg.action_scale * a
+                    d.ctrl[core.index.act_order] = core.q_nominal + cfg.action_scale * a
                 mujoco.mj_step(m, d)
                 ncon.append(d.ncon)
         T = mujoco.mjtTimer

@@ -276,11 +276,11 @@ class CompiledTaskStep:
         cfg = core.cfg
         ar = lambda sl: np.arange(sl.start, sl.stop)  # noqa: E731
         # addresses in a FULLPHYSICS state row: [time, qpos, qvel, ...]
-        qpos_idx, qvel_idx = 1 + core._qpos_adr, 1 + core.model.nq + core._qvel_adr
+        qpos_idx, qvel_idx = 1 + core.index.qpos_adr, 1 + core.model.nq + core.index.qvel_adr
         self._static = (
-            qpos_idx, qvel_idx, core._ctrl_low, core._ctrl_high, core.torque_limits,
-            ar(core._s_quat), ar(core._s_gyro), ar(core._s_linvel), ar(core._s_pos),
-            core._s_fpos, core._s_fvel, core._s_touch, core._s_contact, core._contact_body_index,
+            qpos_idx, qvel_idx, core.index.ctrl_low, core.index.ctrl_high, core.torque_limits,
+            ar(core.index.trunk_quat), ar(core.index.trunk_gyro), ar(core.index.trunk_linvel), ar(core.index.trunk_pos),
+            core.index.foot_pos, core.index.foot_vel, core.index.foot_touch, core.index.contact, core.index.contact_body_index,
             core.phase_offsets, core.q_nominal, np.asarray(core.layout.history, dtype=np.int64),
             (
                 cfg.policy_dt, cfg.sim_dt, cfg.gait_frequency, core.foot_radius, cfg.k_tracking,
@@ -303,9 +303,9 @@ class CompiledTaskStep:
         if core.terrain is None:
             ground_feet, ground_base, ground_scan = self._flat_ground
         else:
-            foot_pos = s[:, core._s_fpos]
+            foot_pos = s[:, core.index.foot_pos]
             ground_feet = core.terrain_height(foot_pos[..., :2])
-            ground_base = core.terrain_height(s[:, core._s_pos][:, :2])
+            ground_base = core.terrain_height(s[:, core.index.trunk_pos][:, :2])
             ground_scan = core.terrain_height(foot_pos[:, :, None, :2] + core._scan_offsets)
         # outputs in the core's output dtype (float32 for TorchRL: no cast afterwards); the
         # arithmetic is float64 either way
@@ -334,7 +334,7 @@ class CompiledTaskStep:
             base_lin_vel, base_ang_vel, foot_clearance, command_out,
         )  # fmt: skip
         if core.curriculum is not None:  # (its arguments are copies: build them only then)
-            core._track_traversability(command[:, :2], s[:, core._s_linvel][:, :2])
+            core._track_traversability(command[:, :2], s[:, core.index.trunk_linvel][:, :2])
         core._track_command_lag(command, base_lin_vel, base_ang_vel[:, 2])
         idx = core._resample_due_commands()
         if idx.size:

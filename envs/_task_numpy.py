@@ -20,25 +20,27 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
     cfg = core.cfg
     dt = cfg.policy_dt
     nq = core.model.nq
-    q_sub = states[:, :, 1 + core._qpos_adr]  # after each substep
-    dq_sub = states[:, :, 1 + nq + core._qvel_adr]
+    q_sub = states[:, :, 1 + core.index.qpos_adr]  # after each substep
+    dq_sub = states[:, :, 1 + nq + core.index.qvel_adr]
     # The PD law of substep k acts on the state *before* it, on the target MuJoCo clamps to
     # the actuator's ctrlrange: that is the torque the robot actually gets.
-    q_pre = np.concatenate([start_state[:, None, 1 + core._qpos_adr], q_sub[:, :-1]], 1)
-    dq_pre = np.concatenate([start_state[:, None, 1 + nq + core._qvel_adr], dq_sub[:, :-1]], 1)
-    target = np.clip(q_des if applied is None else applied, core._ctrl_low, core._ctrl_high)
+    q_pre = np.concatenate([start_state[:, None, 1 + core.index.qpos_adr], q_sub[:, :-1]], 1)
+    dq_pre = np.concatenate([start_state[:, None, 1 + nq + core.index.qvel_adr], dq_sub[:, :-1]], 1)
+    target = np.clip(
+        q_des if applied is None else applied, core.index.ctrl_low, core.index.ctrl_high
+    )
     kp, kd = core.randomization.kp[:, None], core.randomization.kd[:, None]
     tau_demand = kp * (target[:, None] - q_pre) - kd * dq_pre  # [N, dec, nj]
     tau = np.clip(tau_demand, -core.torque_limits, core.torque_limits)
     q, dq = q_sub[:, -1], dq_sub[:, -1]
     s = sens[:, -1]
-    gravity_b = gravity_in_body(s[:, core._s_quat])
-    lin_vel_b, ang_vel_b = s[:, core._s_linvel], s[:, core._s_gyro]
-    base_pos = s[:, core._s_pos]
-    foot_pos = s[:, core._s_fpos]  # [N, L, 3]
-    foot_vel_sub = sens[:, :, core._s_fvel]  # [N, dec, L, 3]
-    touch_sub = sens[:, :, core._s_touch]  # [N, dec, L]
-    contact_sub = sens[:, :, core._s_contact] > 0  # [N, dec, G]
+    gravity_b = gravity_in_body(s[:, core.index.trunk_quat])
+    lin_vel_b, ang_vel_b = s[:, core.index.trunk_linvel], s[:, core.index.trunk_gyro]
+    base_pos = s[:, core.index.trunk_pos]
+    foot_pos = s[:, core.index.foot_pos]  # [N, L, 3]
+    foot_vel_sub = sens[:, :, core.index.foot_vel]  # [N, dec, L, 3]
+    touch_sub = sens[:, :, core.index.foot_touch]  # [N, dec, L]
+    contact_sub = sens[:, :, core.index.contact] > 0  # [N, dec, G]
 
     # --- time, phase, commands
     core.episode_time += dt
@@ -64,7 +66,7 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
     swing_ended = (np.sin(prev_phase) < 0) & ~swing
     core.clearance = np.where(swing_ended, core.swing_max, core.clearance)
     core.swing_max = np.where(swing, np.maximum(core.swing_max, foot_height), 0.0)
-    body_contact = (contact_sub.any(1) @ core._geom_to_body) > 0
+    body_contact = (contact_sub.any(1) @ core.index.geom_to_body) > 0
 
     # --- rewards
     core._track_traversability(core.command[:, :2], lin_vel_b[:, :2])

@@ -28,15 +28,14 @@ from envs.command_curriculum import CommandFocus
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
 from envs.layout import TaskLayout
 from envs.measures import command_progress, gravity_in_body
+from envs.model_index import ModelIndex
 from envs.randomization import Randomizer, observation_noise_scale
 from envs.robots import (
     FLOOR_GEOM,
     add_contact_sensors,
     build_mjcf,
-    foot_sensor_names,
     get_robot,
     home_qpos,
-    sensor_slices,
 )
 from envs.terrain.tiles import TerrainTiles
 
@@ -107,31 +106,9 @@ class LocomotionCore:
                 f"LocomotionConfig.phase_offsets: need {self.nl} values, got {len(offsets)}"
             )
         self.phase_offsets = np.asarray(offsets, dtype=np.float64)
-        self._qpos_adr = np.array([m.jnt_qposadr[m.joint(j).id] for j in self.spec.joint_names])
-        self._qvel_adr = np.array([m.jnt_dofadr[m.joint(j).id] for j in self.spec.joint_names])
-        self._act_order = np.array([m.actuator(a).id for a in self.spec.actuator_names])
-        ctrl_range = m.actuator_ctrlrange[self._act_order]
-        limited = m.actuator_ctrllimited[self._act_order].astype(bool)
-        self._ctrl_low = np.where(limited, ctrl_range[:, 0], -np.inf)
-        self._ctrl_high = np.where(limited, ctrl_range[:, 1], np.inf)
-        s = sensor_slices(m)
-        self._s_quat, self._s_gyro = s["trunk_quat"], s["trunk_gyro"]
-        self._s_linvel, self._s_pos = s["trunk_linvel"], s["trunk_pos"]
-        feet = [foot_sensor_names(leg) for leg in self.spec.leg_names]
-        self._s_fpos = np.stack([np.arange(s[f["pos"]].start, s[f["pos"]].stop) for f in feet])
-        self._s_fvel = np.stack([np.arange(s[f["vel"]].start, s[f["vel"]].stop) for f in feet])
-        self._s_touch = np.array([s[f["touch"]].start for f in feet])
-        self._s_contact = np.array(
-            [s[f"contact_{g}"].start for g in self._contact_geoms], dtype=int
-        )
-        bodies = [m.body(int(m.geom_bodyid[m.geom(g).id])).name for g in self._contact_geoms]
-        self.contact_bodies = list(dict.fromkeys(bodies))
-        self._contact_body_index = np.array(
-            [self.contact_bodies.index(b) for b in bodies], dtype=int
-        )
-        # geom → body incidence, so "any geom of the body in contact" is one matrix product
-        self._geom_to_body = np.zeros((len(bodies), len(self.contact_bodies)))
-        self._geom_to_body[np.arange(len(bodies)), self._contact_body_index] = 1.0
+        #: named addresses in the compiled model (joints, actuators, sensors)
+        self.index = ModelIndex.build(m, self.spec, self._contact_geoms)
+        self.contact_bodies = list(self.index.contact_bodies)
         #: the declared order and widths of o_t and p_t (``envs.layout``)
         self.layout = TaskLayout.build(self.nj, self.nl, self.contact_bodies,
                                        config.height_scan_points, config.policy_dt)  # fmt: skip
@@ -189,7 +166,7 @@ class LocomotionCore:
         self._out_state = np.zeros((N, config.decimation, self.nstate))
         self._out_sens = np.zeros((N, config.decimation, m.nsensordata))
         self._ctrl = np.zeros((N, config.decimation, m.nu))  # PD targets per substep
-        self._act_identity = bool(np.array_equal(self._act_order, np.arange(m.nu)))
+        self._act_identity = bool(np.array_equal(self.index.act_order, np.arange(m.nu)))
         # the compiled task step (numba; None: the numpy reference)
         self._compiled_task_step = (
             _task_kernel.CompiledTaskStep(self) if config.task_kernel == "numba" else None
@@ -283,7 +260,7 @@ class LocomotionCore:
             st = np.tile(self._home_state, (n, 1))
             q = self.q_nominal + self.rng.uniform(-1, 1, (n, self.nj)) * self.cfg.init_noise
             q = np.clip(q, *np.asarray(self.spec.joint_ranges, float).T)
-            st[:, self._qpos0 + self._qpos_adr] = q
+            st[:, self._qpos0 + self.index.qpos_adr] = q
             if self.terrain is not None:  # each env starts at its tile's centre, on the ground
                 xy = self._spawn_xy[idx]
                 st[:, self._qpos0 : self._qpos0 + 2] = xy
@@ -430,7 +407,7 @@ class LocomotionCore:
             if self._act_identity:
                 ctrl[:] = applied[:, None, :]
             else:
-                ctrl[:, :, self._act_order] = applied[:, None, :]
+                ctrl[:, :, self.index.act_order] = applied[:, None, :]
             t_prev = self.state[:, 0].copy()
             bad_before = ~np.isfinite(self.state.sum(1))  # a sum is non-finite iff an entry is
             any_bad = bad_before.any()
@@ -557,15 +534,15 @@ class LocomotionCore:
         n = self.N if rows is None else len(rows)
         if q is None:  # from the stored state (reset)
             st, s = self.state[r], self.sensordata[r]
-            q = st[:, 1 + self._qpos_adr]
-            dq = st[:, 1 + self.model.nq + self._qvel_adr]
-            gravity_b = gravity_in_body(s[:, self._s_quat])
-            ang_vel_b, lin_vel_b = s[:, self._s_gyro], s[:, self._s_linvel]
+            q = st[:, 1 + self.index.qpos_adr]
+            dq = st[:, 1 + self.model.nq + self.index.qvel_adr]
+            gravity_b = gravity_in_body(s[:, self.index.trunk_quat])
+            ang_vel_b, lin_vel_b = s[:, self.index.trunk_gyro], s[:, self.index.trunk_linvel]
             phase = 2 * np.pi * cfg.gait_frequency * self.episode_time[r, None] + self.phase_offsets
-            base_height = s[:, self._s_pos][:, 2]
+            base_height = s[:, self.index.trunk_pos][:, 2]
             body_contact = np.zeros((n, len(self.contact_bodies)), dtype=bool)
             foot_impulse = np.zeros((n, self.nl))
-            foot_pos = s[:, self._s_fpos]
+            foot_pos = s[:, self.index.foot_pos]
         nj, layout = self.nj, self.layout
         hist = self.err_hist[r][:, list(layout.history)]  # [n, steps, (q_des − q, q̇)]
         actions = self.action_hist[r]

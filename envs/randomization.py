@@ -200,8 +200,8 @@ class Randomizer:
     def __init__(self, cfg: DomainRandomization, core) -> None:
         self.cfg = cfg
         m, N = core.model, core.N
-        self.dofs = core._qvel_adr
-        self.acts = core._act_order
+        self.dofs = core.index.qvel_adr
+        self.acts = core.index.act_order
         self.feet = np.array([m.geom(g).id for g in core.spec.foot_geom_names])
         self.floor = core._floor
         self.nominal = RandomizationState(

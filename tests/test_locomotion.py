@@ -155,8 +155,8 @@ def test_mirrored_physical_state_gives_mirrored_observation():
     q[0] += 0.1  # FL abduction
     q[4] += 0.2  # FR hip flexion
     qm = mirror_action(torch.as_tensor(q - core.q_nominal)).numpy() + core.q_nominal
-    core.state[0, 1 + core._qpos_adr] = q
-    core.state[1, 1 + core._qpos_adr] = qm
+    core.state[0, 1 + core.index.qpos_adr] = q
+    core.state[1, 1 + core.index.qpos_adr] = qm
     core.command[:] = [[0.5, 0.3, 0.2], [0.5, -0.3, -0.2]]
     core.sensordata = core._sense(np.arange(2))
     o = torch.as_tensor(core._observe()["observation"], dtype=torch.float32)
@@ -198,7 +198,7 @@ def test_mirrored_tilted_moving_robot_gives_mirrored_observation_and_privileged(
         d.qpos[3:7] = q_b
         d.qvel[0:3], d.qvel[3:6] = v, w
         dq = np.linspace(-1.0, 1.2, core.nj)
-        d.qvel[core._qvel_adr] = dq if dq_sign else mirror_action(torch.as_tensor(dq)).numpy()
+        d.qvel[core.index.qvel_adr] = dq if dq_sign else mirror_action(torch.as_tensor(dq)).numpy()
         mujoco.mj_forward(m, d)
         mujoco.mj_getState(m, d, core.state[i], _FULL)
         core.sensordata[i] = d.sensordata
@@ -382,11 +382,11 @@ def test_torque_reward_uses_the_torque_mujoco_applies():
     out = core.step(a)
     m, d = core.model, mujoco.MjData(core.model)
     mujoco.mj_setState(m, d, start, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    d.ctrl[core._act_order] = core.q_nominal + core.cfg.action_scale * a[0]
+    d.ctrl[core.index.act_order] = core.q_nominal + core.cfg.action_scale * a[0]
     forces = []
     for _ in range(core.cfg.decimation):
         mujoco.mj_step(m, d)
-        forces.append(d.actuator_force[core._act_order].copy())
+        forces.append(d.actuator_force[core.index.act_order].copy())
     reference = -core.k_torque * (np.square(forces).sum(-1)).mean()
     assert out["reward_terms"]["torque"][0] == pytest.approx(reference, rel=1e-6)
 

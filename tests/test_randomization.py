@@ -21,7 +21,7 @@ def test_everything_off_keeps_the_nominal_model_and_values():
     core = _core(DomainRandomization())
     assert core._dr.models is None  # all envs step the one nominal model
     r, m = core.randomization, core.model
-    dofs, acts = core._qvel_adr, core._act_order
+    dofs, acts = core.index.qvel_adr, core.index.act_order
     np.testing.assert_array_equal(r.friction_loss, np.tile(m.dof_frictionloss[dofs], (N, 1)))
     np.testing.assert_array_equal(r.kp, np.tile(m.actuator_gainprm[acts, 0], (N, 1)))
     np.testing.assert_array_equal(r.kd, np.tile(-m.actuator_biasprm[acts, 2], (N, 1)))
@@ -44,7 +44,7 @@ def test_each_model_property_is_what_mujoco_uses_in_each_env(field, value):
     core = _core(DomainRandomization(**{field: value}))
     base = envs.LocomotionCore(envs.LocomotionConfig(num_envs=1)).model
     r, models = core.randomization, core._dr.models
-    dofs, acts, feet, floor = core._qvel_adr, core._act_order, core._dr.feet, core._floor
+    dofs, acts, feet, floor = core.index.qvel_adr, core.index.act_order, core._dr.feet, core._floor
     read = {
         "friction_loss": lambda m: m.dof_frictionloss[dofs],
         "damping": lambda m: m.dof_damping[dofs],
@@ -81,13 +81,13 @@ def test_each_model_property_is_what_mujoco_uses_in_each_env(field, value):
 
 def test_randomised_pd_gains_produce_the_sampled_actuator_force():
     core = _core(DomainRandomization(kp_scale=(0.6, 1.4), kd_scale=(0.6, 1.4)))
-    r, acts, dofs = core.randomization, core._act_order, core._qvel_adr
+    r, acts, dofs = core.randomization, core.index.act_order, core.index.qvel_adr
     for i in range(N):
         m = core._dr.models[i]
         d = mujoco.MjData(m)
         mujoco.mj_setState(m, d, core.state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
         d.qvel[dofs] = 0.3
-        q = d.qpos[core._qpos_adr].copy()
+        q = d.qpos[core.index.qpos_adr].copy()
         d.ctrl[acts] = q + 0.05
         mujoco.mj_forward(m, d)
         want = np.clip(r.kp[i] * 0.05 - r.kd[i] * 0.3, -core.torque_limits, core.torque_limits)
@@ -137,7 +137,7 @@ def test_latency_k_delays_the_applied_target_by_k_steps(k):
     assert (delayed.randomization.latency == k).all()
     rng = np.random.default_rng(0)
     actions = rng.normal(0, 0.5, (10, N, delayed.nj))
-    q0 = delayed.state[:, 1 + delayed._qpos_adr]
+    q0 = delayed.state[:, 1 + delayed.index.qpos_adr]
     hold = (q0 - delayed.q_nominal) / delayed.cfg.action_scale  # the queue starts at the pose
     for t in range(10):
         delayed.step(actions[t])

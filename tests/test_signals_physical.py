@@ -86,7 +86,7 @@ def test_joint_torque_signal_is_the_pd_demand_kp_times_the_target_offset(kernel)
         a[i, j] = delta[i] / core.cfg.action_scale
     out = core.step(a)
     tau = out["signals"]["joint_torque"]  # the largest |PD demand| over the substeps, signed
-    kp = core.model.actuator_gainprm[core._act_order, 0]
+    kp = core.model.actuator_gainprm[core.index.act_order, 0]
     for i, j in enumerate(joints):
         # substep 0 starts at rest on the nominal angle: demand = kp · δ exactly, the largest one
         assert tau[i, j] == pytest.approx(kp[j] * delta[i], rel=1e-9)
