@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from envs._task_kernel import HAVE_NUMBA, numba
+import numba
 
 __all__ = ["paper_costs"]
 
@@ -75,9 +75,6 @@ def _paper_costs(jp, jv, jt, bc, com, fc, dc, ov, fv, fcl, fh,
     return True
 
 
-if HAVE_NUMBA:
-    _finite = numba.njit(cache=True, nogil=True, inline="always")(_finite)
-    _fraction_outside = numba.njit(cache=True, nogil=True, inline="always")(_fraction_outside)
-    paper_costs = numba.njit(cache=True, nogil=True)(_paper_costs)
-else:  # pragma: no cover - exercised only where numba is absent
-    paper_costs = None
+_finite = numba.njit(cache=True, nogil=True, inline="always")(_finite)
+_fraction_outside = numba.njit(cache=True, nogil=True, inline="always")(_fraction_outside)
+paper_costs = numba.njit(cache=True, nogil=True)(_paper_costs)

@@ -7,25 +7,17 @@ one pass per env (torques, contacts, feet, rewards, histories, termination, o_t 
 tested against the reference (``tests/test_task_kernel.py``). What is rare or random (command
 resampling, observation noise, the curriculum's progress, blow-up handling) stays in Python.
 
-``numba`` is a dependency of the package; where it is missing, ``task_kernel="numba"`` (the
-default) raises an error that says so, and ``task_kernel="numpy"`` runs the reference.
+``numba`` is a dependency of the package (``task_kernel="numpy"`` runs the reference instead).
 """
 
 from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
-try:
-    import numba
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is absent
-    numba = None
-    HAVE_NUMBA = False
-
-__all__ = ["HAVE_NUMBA", "CompiledTaskStep", "blowups", "prepare_step", "task_step"]
+__all__ = ["CompiledTaskStep", "blowups", "prepare_step", "task_step"]
 
 
 def _task_step(
@@ -253,9 +245,9 @@ def _prepare_step(actions, clip, q_nominal, scale, ctrl, state, a, q_des, t_prev
     return any_bad
 
 
-task_step = numba.njit(cache=True, nogil=True)(_task_step) if HAVE_NUMBA else None
-blowups = numba.njit(cache=True, nogil=True)(_blowups) if HAVE_NUMBA else None
-prepare_step = numba.njit(cache=True, nogil=True)(_prepare_step) if HAVE_NUMBA else None
+task_step = numba.njit(cache=True, nogil=True)(_task_step)
+blowups = numba.njit(cache=True, nogil=True)(_blowups)
+prepare_step = numba.njit(cache=True, nogil=True)(_prepare_step)
 
 
 class CompiledTaskStep:
@@ -267,11 +259,6 @@ class CompiledTaskStep:
     """
 
     def __init__(self, core) -> None:
-        if not HAVE_NUMBA:
-            raise ValueError(
-                "LocomotionConfig.task_kernel: 'numba' needs the numba package "
-                "(pip install numba), or use 'numpy'."
-            )
         self.core = core
         cfg = core.cfg
         ar = lambda sl: np.arange(sl.start, sl.stop)  # noqa: E731

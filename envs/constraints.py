@@ -138,7 +138,7 @@ class PaperCostTransform(CostTransform):
 
         terms = paper_cost_terms(core)
         super().__init__(constraints, terms)
-        self.fused = bool(fused) and paper_costs is not None
+        self.fused = bool(fused)
         self._kernel = paper_costs
         if [k[-1] for k in self.in_keys] != list(_KERNEL_SIGNALS):
             raise RuntimeError(

@@ -160,7 +160,7 @@ def test_metrics_log_grows_columns_and_truncates_for_resume(tmp_path):
     again = MetricsLog(tmp_path / "metrics.csv", torchrl_loggers=False)
     assert [r["iteration"] for r in again.rows] == [1, 2, 3, 4, 5]
     assert again.rows[1]["reward"] == 2.0 / 3  # exact float round trip through the CSV
-    assert again.column("eval/tracking_error") == [(0.1 * 3, 0.5)]
+    assert [(r["wall_s"], r["eval/tracking_error"]) for r in again.rows if "eval/tracking_error" in r] == [(0.1 * 3, 0.5)]  # fmt: skip
     again.truncate(2)
     assert [
         r["iteration"] for r in MetricsLog(tmp_path / "metrics.csv", torchrl_loggers=False).rows

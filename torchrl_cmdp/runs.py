@@ -532,10 +532,6 @@ class MetricsLog:
                     logger.log_scalar(k, v, step=step)
         self._write()
 
-    def column(self, name: str) -> list[tuple[float, float]]:
-        """``(wall_s, value)`` pairs of the rows that have ``name``."""
-        return [(r["wall_s"], r[name]) for r in self.rows if name in r]
-
     @property
     def last(self) -> dict[str, float]:
         return self.rows[-1] if self.rows else {}
