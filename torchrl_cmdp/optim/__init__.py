@@ -6,6 +6,7 @@
 * :mod:`~torchrl_cmdp.optim.line_search` — capped backtracking line search with pluggable
   acceptance criteria.
 * :mod:`~torchrl_cmdp.optim.cpo` — exact CPO step for ``K`` constraints.
+* :mod:`~torchrl_cmdp.optim.protocols` — what an updater requires of a loss module.
 * :mod:`~torchrl_cmdp.optim.updaters` — the policy updaters that drive the loss modules:
   ``TrustRegionUpdater`` (TRPO, IPO-TRPO), ``CPOUpdater``, ``FirstOrderUpdater`` (PPO family).
 """
@@ -30,9 +31,13 @@ from torchrl_cmdp.optim.line_search import (
     ObjectiveImproved,
     backtracking_line_search,
 )
+from torchrl_cmdp.optim.protocols import BarrierLoss, ConstrainedSurrogateLoss, PolicyLoss
 from torchrl_cmdp.optim.updaters import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater
 
 __all__ = [
+    "PolicyLoss",
+    "BarrierLoss",
+    "ConstrainedSurrogateLoss",
     "TrustRegionUpdater",
     "CPOUpdater",
     "FirstOrderUpdater",

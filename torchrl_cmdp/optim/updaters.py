@@ -21,6 +21,12 @@ from torchrl_cmdp.optim.line_search import (
     ObjectiveImproved,
     backtracking_line_search,
 )
+from torchrl_cmdp.optim.protocols import (
+    BarrierLoss,
+    ConstrainedSurrogateLoss,
+    PolicyLoss,
+    require,
+)
 
 __all__ = ["TrustRegionUpdater", "CPOUpdater", "FirstOrderUpdater"]
 
@@ -64,6 +70,8 @@ class _TrustRegionBase:
             raise ValueError(
                 f"{type(self).__name__}: 'kl_accept_factor' must be ≥ 1, got {kl_accept_factor}."
             )
+        require(ConstrainedSurrogateLoss if isinstance(self, CPOUpdater) else PolicyLoss,
+                loss_module, type(self).__name__)  # fmt: skip
         self.loss_module = loss_module
         self.max_kl, self.damping, self.cg_iters = float(max_kl), float(damping), int(cg_iters)
         self.max_backtracks, self.backtrack_decay = int(max_backtracks), float(backtrack_decay)
@@ -90,9 +98,9 @@ class _TrustRegionBase:
         """What the line search judges a candidate by, from the loss module's output ``out``."""
         loss = self.loss_module
         info = {"objective": _objective(out), "kl": out["kl"]}
-        if hasattr(loss, "feasibility") and loss.num_constraints + (loss.symmetry is not None) > 0:
+        if isinstance(loss, BarrierLoss) and loss.num_constraints + (loss.symmetry is not None) > 0:
             info["barrier_args"] = loss.feasibility(td, out)
-        if "surrogate_cost" in out.keys() and hasattr(loss, "discounted_limits"):
+        if "surrogate_cost" in out.keys() and isinstance(loss, ConstrainedSurrogateLoss):
             info["constraint_values"] = out["surrogate_cost"] - loss.discounted_limits
         return info
 
@@ -248,6 +256,7 @@ class FirstOrderUpdater:
             raise ValueError(
                 f"FirstOrderUpdater: 'epochs' and 'num_minibatches' must be ≥ 1, got {epochs}, {num_minibatches}."
             )
+        require(PolicyLoss, loss_module, "FirstOrderUpdater")
         self.loss_module = loss_module
         self.params = _policy_params(loss_module)
         self.optimizer = optimizer or torch.optim.Adam(self.params, lr=lr)
