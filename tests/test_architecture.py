@@ -48,3 +48,22 @@ def test_no_recipe_or_benchmark_imports_a_recipe():
     files = [*(ROOT / "recipes").glob("*.py"), *(ROOT / "benchmarks").glob("*.py")]
     bad = {str(p.relative_to(ROOT)): sorted(imported_modules(p) & RECIPES) for p in files}
     assert not {k: v for k, v in bad.items() if v}
+
+
+def _full_imports(path: Path) -> set[str]:
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.add(node.module)
+    return out
+
+
+def test_robot_descriptions_do_not_import_the_builders():
+    """envs/robots in one direction: data classes (parts, spec, templates, library) below, the
+    MJCF readers and builders (_mjcf_io, external, builder) above."""
+    data = ("parts", "spec", "templates", "library")
+    builders = {f"envs.robots.{m}" for m in ("_mjcf_io", "external", "builder")}
+    bad = {m: sorted(_full_imports(ROOT / "envs" / "robots" / f"{m}.py") & builders) for m in data}
+    assert not {k: v for k, v in bad.items() if v}

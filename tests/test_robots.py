@@ -26,6 +26,7 @@ from envs.robots import (
     get_robot,
     home_qpos,
     sensor_slices,
+    spec_from_mjcf,
 )
 
 # --------------------------------------------------------------------------------------
@@ -359,7 +360,7 @@ def test_builder_options_and_floor() -> None:
 
 def test_quadruped_xml_limits_match_file() -> None:
     path = _quadruped_xml()
-    spec = RobotSpec.from_mjcf(path, velocity_limits=10.0, torque_limits=100.0, kp=300.0, kd=10.0)
+    spec = spec_from_mjcf(path, velocity_limits=10.0, torque_limits=100.0, kp=300.0, kd=10.0)
     joints, actuators = _file_limits(path)
     # 16 hinges: 4 direct (yaw) and 12 through the lift/extend tendons.
     assert set(spec.joint_names) == set(joints) and spec.n_joints == 16 and spec.n_legs == 4
@@ -390,7 +391,7 @@ def test_quadruped_xml_limits_match_file() -> None:
 
 def test_go1_xml_loads_and_stands() -> None:
     path = _go1_xml()
-    spec = RobotSpec.from_mjcf(path, velocity_limits=30.1, nominal_pose=[0.0, 0.9, -1.8] * 4)
+    spec = spec_from_mjcf(path, velocity_limits=30.1, nominal_pose=[0.0, 0.9, -1.8] * 4)
     joints, actuators = _file_limits(path)
     assert spec.n_joints == 12 and spec.n_legs == 4 and len(joints) == 12
     assert spec.leg_names == ("FR", "FL", "RR", "RL")
@@ -419,7 +420,7 @@ def test_go1_xml_loads_and_stands() -> None:
 def test_external_semantic_ranges_match_builtin_go1(builtins) -> None:
     """The Go1 file with joint roles gives the same c_jp ranges as the built-in Go1."""
     roles = {"hip": "hip_abduction", "thigh": "hip_flexion", "calf": "knee"}
-    ext = RobotSpec.from_mjcf(
+    ext = spec_from_mjcf(
         _go1_xml(),
         velocity_limits=30.1,
         nominal_pose=[0.0, 0.9, -1.8] * 4,
@@ -480,10 +481,10 @@ def test_joint_range_low_above_high() -> None:
 def test_missing_velocity_limit() -> None:
     path = _go1_xml()
     with pytest.raises(ValueError, match="velocity_limits"):
-        RobotSpec.from_mjcf(path, nominal_pose=[0.0, 0.9, -1.8] * 4)
+        spec_from_mjcf(path, nominal_pose=[0.0, 0.9, -1.8] * 4)
     # A mapping that misses a joint is reported too.
     with pytest.raises(ValueError, match="velocity_limits"):
-        RobotSpec.from_mjcf(
+        spec_from_mjcf(
             path, velocity_limits={"FR_hip_joint": 30.0}, nominal_pose=[0.0, 0.9, -1.8] * 4
         )
 
@@ -499,12 +500,12 @@ def test_other_bad_input() -> None:
         flipped[2] = -flipped[2]  # FL knee bent the wrong way for knee_direction=+1
         dataclasses.replace(spec, nominal_pose=flipped)
     with pytest.raises(ValueError, match="torque_limits"):
-        RobotSpec.from_mjcf(_quadruped_xml(), velocity_limits=10.0)
+        spec_from_mjcf(_quadruped_xml(), velocity_limits=10.0)
     with pytest.raises(ValueError, match="kp"):
-        RobotSpec.from_mjcf(_quadruped_xml(), velocity_limits=10.0, torque_limits=100.0)
+        spec_from_mjcf(_quadruped_xml(), velocity_limits=10.0, torque_limits=100.0)
 
 
 def test_external_nominal_outside_range() -> None:
     # Without a keyframe the nominal pose is qpos0 = 0, outside Go1's knee range.
     with pytest.raises(ValueError, match="nominal_pose"):
-        RobotSpec.from_mjcf(_go1_xml(), velocity_limits=30.0)
+        spec_from_mjcf(_go1_xml(), velocity_limits=30.0)

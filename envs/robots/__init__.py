@@ -6,7 +6,7 @@
   sensors and a floor (:func:`add_floor`); :func:`build_model` compiles it;
 * :data:`ROBOTS` / :func:`get_robot` hold the built-in robots (``go1``, ``mini_cheetah``,
   ``anymal_c``, ``anymal_b``, ``biped``);
-* :meth:`RobotSpec.from_mjcf` reads any MJCF robot (limits, gains, feet) from its file.
+* :func:`spec_from_mjcf` reads any MJCF robot (limits, gains, feet) from its file.
 """
 
 from envs.robots.builder import (

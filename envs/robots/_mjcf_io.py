@@ -15,7 +15,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from envs.robots.spec import ActuatorInfo, Foot, _is_scalar
+from envs.robots.parts import ActuatorInfo, Foot, _is_scalar
 
 _HOME_KEYS = ("home", "standing", "stand")
 

@@ -36,6 +36,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from envs.robots.external import robot_mjspec_from_source
 from envs.robots.spec import Body, Geom, RobotSpec
 
 Integrator = Literal["euler", "implicit", "implicitfast", "rk4"]
@@ -197,8 +198,6 @@ def build_mjcf(
     if not impratio >= 1.0:
         raise ValueError(f"impratio: must be >= 1, got {impratio}")
     if spec.source is not None:
-        from envs.robots.external import robot_mjspec_from_source
-
         mj_spec = robot_mjspec_from_source(spec)
     else:
         mj_spec = _build_builtin_robot(spec)

@@ -376,7 +376,7 @@ class ActuatorInfo:
 
 @dataclass(frozen=True)
 class ExternalSource:
-    """Where an external robot comes from (see :meth:`RobotSpec.from_mjcf`).
+    """Where an external robot comes from (see :func:`spec_from_mjcf`).
 
     Attributes:
         path: the MJCF file (its includes and assets are resolved relative to it).

@@ -4,7 +4,7 @@ A :class:`RobotSpec` holds everything the legged task needs to know about a robo
 
 * the kinematic tree (trunk + one chain of hinge-jointed links per leg) with masses,
   inertias and primitive collision geometry (built-in robots), **or** a pointer to an
-  external MJCF file (:class:`ExternalSource`, see :meth:`RobotSpec.from_mjcf`);
+  external MJCF file (:class:`ExternalSource`, see :func:`envs.robots.spec_from_mjcf`);
 * per-joint hardware data: ranges, velocity limits, torque limits, armature, damping,
   friction loss;
 * the low-level controller: PD gains ``kp``/``kd`` and the nominal (standing) pose;
@@ -35,8 +35,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -71,10 +69,6 @@ from envs.robots.parts import (  # noqa: F401  (re-exports)
     _vec,
     mirror_factor,
 )
-
-if TYPE_CHECKING:  # pragma: no cover - typing only
-    import mujoco
-
 
 # --------------------------------------------------------------------------------------
 # RobotSpec
@@ -369,19 +363,3 @@ class RobotSpec:
         """Trunk-origin height at which the lowest foot just touches flat ground."""
         fk = self.forward_kinematics(q)
         return float(-min(fk[leg.foot.geom][2] - leg.foot.radius for leg in self.legs))
-
-    # ---- construction from files ---------------------------------------------------------
-
-    @classmethod
-    def from_mjcf(cls, path: str | Path, **kwargs: Any) -> RobotSpec:
-        """Describe an external MJCF robot; the keyword arguments (limits from config, gains,
-        feet, nominal pose, ...) are those of :func:`envs.robots.external.spec_from_mjcf`."""
-        from envs.robots.external import spec_from_mjcf
-
-        return spec_from_mjcf(path, **kwargs)
-
-    def to_mjspec(self, **kwargs: Any) -> mujoco.MjSpec:
-        """Shortcut for :func:`envs.robots.build_mjcf` (``kwargs`` are passed through)."""
-        from envs.robots.builder import build_mjcf
-
-        return build_mjcf(self, **kwargs)
