@@ -177,12 +177,28 @@ class PaperCostTransform(CostTransform):
         return torch.from_numpy(out).reshape(*batch, K)
 
 
-def paper_cost_transform(env, *, fused: bool = True, **limit_overrides: float) -> CostTransform:
+def paper_cost_transform(
+    env, constraints: ConstraintSet | None = None, *, fused: bool = True, **limit_overrides: float
+) -> CostTransform:
     """``CostTransform`` with the 10 env-measured constraints for a :class:`LeggedLocomotion`
-    (a :class:`PaperCostTransform`; ``fused=False`` evaluates the terms one by one)."""
+    (a :class:`PaperCostTransform`; ``fused=False`` evaluates the terms one by one).
+
+    ``constraints``: the set the rest of the run uses (the loss, the critic's K, the report), so
+    that one object carries the limits everywhere; ``None`` builds :func:`paper_constraints` for
+    the env's robot with ``limit_overrides``."""
     core = env.core if hasattr(env, "core") else env.base_env.core
-    cs = paper_constraints(core.cfg.robot, **limit_overrides)
-    return PaperCostTransform(cs, core, fused=fused)
+    if constraints is None:
+        constraints = paper_constraints(core.cfg.robot, **limit_overrides)
+    elif limit_overrides:
+        raise ValueError(
+            "paper_cost_transform: give the limits in the ConstraintSet or as overrides, not both"
+        )
+    if list(constraints.names) != list(ENV_CONSTRAINTS):
+        raise ValueError(
+            f"paper_cost_transform: constraints must be the env-measured {list(ENV_CONSTRAINTS)} "
+            f"in this order, got {list(constraints.names)}"
+        )
+    return PaperCostTransform(constraints, core, fused=fused)
 
 
 # ---------------------------------------------------------------------- symmetry

@@ -40,6 +40,7 @@ __all__ = [
     "PRESETS",
     "TeacherConfig",
     "make_agent",
+    "make_constraints",
     "make_env",
     "make_optimiser",
     "rng_state",
@@ -382,13 +383,27 @@ PRESETS: dict[str, dict] = {
 }
 
 
-def make_env(cfg: TeacherConfig, num_envs: int, seed: int) -> TransformedEnv:
-    """The task with the paper's cost transform (costs [N, 10] under ``("next", "cost")``)."""
+def make_constraints(cfg: TeacherConfig) -> ConstraintSet:
+    """The 10 env-measured constraints with this run's limits — built once per run and handed to
+    the env's cost transform, the loss and the cost critic (its K)."""
+    return envs.paper_constraints(cfg.robot, **cfg.env_limits())
+
+
+def make_env(
+    cfg: TeacherConfig, num_envs: int, seed: int, constraints: ConstraintSet | None = None
+) -> TransformedEnv:
+    """The task with the paper's cost transform (costs [N, 10] under ``("next", "cost")``) for
+    ``constraints`` (default: :func:`make_constraints`)."""
     base = envs.LeggedLocomotion(cfg.env_config(num_envs, seed))
-    return TransformedEnv(base, envs.paper_cost_transform(base, **cfg.env_limits()))
+    cs = make_constraints(cfg) if constraints is None else constraints
+    return TransformedEnv(base, envs.paper_cost_transform(base, cs))
 
 
-def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, MultiHeadCostValue]:
+def make_agent(
+    cfg: TeacherConfig, core, constraints: ConstraintSet | None = None
+) -> tuple[TeacherActor, ValueOperator, MultiHeadCostValue]:
+    """Actor, value critic and a cost critic with one head per constraint of ``constraints``
+    (default: the 10 env-measured ones)."""
     actor = TeacherActor(
         core.obs_dim,
         core.priv_dim,
@@ -411,7 +426,7 @@ def make_agent(cfg: TeacherConfig, core) -> tuple[TeacherActor, ValueOperator, M
     value = ValueOperator(value_net, in_keys=["observation", "privileged"])
     cost_value = MultiHeadCostValue(
         ["observation", "privileged"],
-        len(envs.ENV_CONSTRAINTS),
+        len(envs.ENV_CONSTRAINTS) if constraints is None else len(constraints),
         in_features=width,
         num_cells=list(cfg.critic_cells),
         normalize_inputs=cfg.normalize_inputs,

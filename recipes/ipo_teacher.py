@@ -34,7 +34,6 @@ from torch import nn  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-import envs  # noqa: E402
 from envs.command_response import command_response, command_response_table  # noqa: E402
 from envs.evaluation import evaluate_policy, tracking_error_parts  # noqa: E402
 from envs.report import constraint_line, write_report  # noqa: E402
@@ -42,6 +41,7 @@ from legged.teacher import (  # noqa: E402
     PRESETS,
     TeacherConfig,
     make_agent,
+    make_constraints,
     make_env,
     make_optimiser,
     rng_state,
@@ -96,10 +96,10 @@ def main(argv: list[str] | None = None) -> Path:
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
 
-    env = make_env(cfg, cfg.num_envs, cfg.seed)
+    constraints = make_constraints(cfg)  # one set: env costs, loss, critic heads, report
+    env = make_env(cfg, cfg.num_envs, cfg.seed, constraints)
     base, core = env.base_env, env.base_env.core
-    constraints = envs.paper_constraints(cfg.robot, **cfg.env_limits())
-    actor, value, cost_value = make_agent(cfg, core)
+    actor, value, cost_value = make_agent(cfg, core, constraints)
     loss, updater, symmetry = make_optimiser(cfg, actor, value, cost_value, core, constraints)
     reward_only = cfg.algorithm in ("trpo", "ppo")
     critic_loss = ValueAndCostCriticLoss(value, None if reward_only else cost_value)

@@ -4,6 +4,7 @@ import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
+import envs
 from envs import ENV_CONSTRAINTS, LeggedLocomotion, PaperCostTransform, paper_cost_transform
 from torchrl_cmdp.transforms import CostKeyError
 
@@ -80,3 +81,14 @@ def test_bounds_are_inclusive_as_in_the_terms():
     one["signals", "joint_pos"][:, 3] = above[3]
     torch.testing.assert_close(fused.compute_cost(one), terms.compute_cost(one), rtol=0, atol=2e-6)
     assert (fused.compute_cost(one)[:, 0] == 1 / hi.numel()).all()
+
+
+def test_cost_transform_takes_the_runs_constraint_set_and_refuses_a_foreign_one():
+    base = envs.LeggedLocomotion(envs.LocomotionConfig(num_envs=2))
+    cs = envs.paper_constraints("go1", contact_velocity=0.1)
+    t = envs.paper_cost_transform(base, cs)
+    assert t.constraints is cs
+    with pytest.raises(ValueError, match="not both"):
+        envs.paper_cost_transform(base, cs, contact_velocity=0.2)
+    with pytest.raises(ValueError, match="env-measured"):
+        envs.paper_cost_transform(base, envs.paper_constraints("go1", include_symmetry=True))
