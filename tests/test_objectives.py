@@ -276,6 +276,11 @@ def test_symmetry_constraint_is_zero_for_a_symmetric_policy_and_differentiable()
     loss.begin_update(td)
     out = loss(td)
     torch.testing.assert_close(out["symmetry_threshold"], torch.tensor(1.0 + 0.02 * 0.1))
+    # fixed thresholds (adaptive=False) hold for the symmetry barrier too: D, not the cost
+    fixed = IPOLoss(actor, ConstraintSet([], allow_empty=True), gamma=GAMMA, symmetry=sym,
+                    adaptive=False)  # fmt: skip
+    fixed.begin_update(td)
+    torch.testing.assert_close(fixed(td)["symmetry_threshold"], torch.tensor(0.1))
 
 
 def test_critic_loss_one_step_reduces_both_and_checks_k():

@@ -5,7 +5,25 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["AdaptiveThreshold"]
+__all__ = ["AdaptiveThreshold", "adaptive_threshold"]
+
+
+def adaptive_threshold(
+    limit: torch.Tensor | float, cost: torch.Tensor, alpha: float, *, enabled: bool = True
+) -> torch.Tensor:
+    """``max(d, J + α·|d|)`` for a limit ``d`` (a tensor ``[K]`` or a number) and the current
+    cost ``J`` (detached): the rule of :class:`AdaptiveThreshold`, also for a constraint outside
+    a ``ConstraintSet`` (the policy-dependent symmetry constraint). ``enabled=False``: ``d``.
+
+    Example:
+        >>> adaptive_threshold(0.1, torch.tensor(0.3), 0.02)
+        tensor(0.3020)
+    """
+    margin = alpha * (limit.abs() if isinstance(limit, torch.Tensor) else abs(limit))
+    limit_t = torch.as_tensor(limit, dtype=cost.dtype, device=cost.device)
+    if not enabled:
+        return limit_t.expand_as(cost).clone()
+    return torch.maximum(limit_t, cost.detach() + margin)
 
 
 class AdaptiveThreshold(nn.Module):
@@ -59,10 +77,9 @@ class AdaptiveThreshold(nn.Module):
                 f"AdaptiveThreshold: K mismatch — got cost returns of shape "
                 f"{tuple(cost_returns.shape)} for {self.num_constraints} limits."
             )
-        limits = self.limits.to(cost_returns)
-        if not self.enabled:
-            return limits.expand_as(cost_returns).clone()
-        return torch.maximum(limits, cost_returns.detach() + self.alpha * limits.abs())
+        return adaptive_threshold(
+            self.limits.to(cost_returns), cost_returns, self.alpha, enabled=self.enabled
+        )
 
     def extra_repr(self) -> str:
         return f"K={self.num_constraints}, alpha={self.alpha}, enabled={self.enabled}"

@@ -11,7 +11,7 @@ from torch import Tensor
 from torchrl_cmdp.constraints import ConstraintSet
 from torchrl_cmdp.objectives.common import ConstrainedPolicyLoss
 from torchrl_cmdp.objectives.symmetry import SymmetryConstraint
-from torchrl_cmdp.thresholds import AdaptiveThreshold
+from torchrl_cmdp.thresholds import AdaptiveThreshold, adaptive_threshold
 
 __all__ = ["IPOLoss", "extended_log"]
 
@@ -117,7 +117,12 @@ class IPOLoss(ConstrainedPolicyLoss):
         self.symmetry = symmetry
         # The symmetry barrier uses the mean t (t is a scalar in the paper).
         self.symmetry_t = float(torch.as_tensor(barrier_t, dtype=torch.float32).flatten().mean())
-        self.alpha = float(alpha)
+        self.alpha, self.adaptive = float(alpha), bool(adaptive)
+
+    def symmetry_threshold(self, cost: Tensor) -> Tensor:
+        """The symmetry constraint's threshold at its current cost (the same adaptive rule, and
+        the same ``adaptive`` switch, as the return-based constraints)."""
+        return adaptive_threshold(self.symmetry.limit, cost, self.alpha, enabled=self.adaptive)
 
     _SYM_KEY = "_cmdp_symmetry_threshold"
 
@@ -128,7 +133,7 @@ class IPOLoss(ConstrainedPolicyLoss):
                 c = self.symmetry.cost(self.actor_network, tensordict)
             tensordict.set(
                 self._SYM_KEY,
-                self.symmetry.threshold(c, self.alpha).expand(tensordict.batch_size).clone(),
+                self.symmetry_threshold(c).expand(tensordict.batch_size).clone(),
             )
         return tensordict
 
@@ -161,9 +166,7 @@ class IPOLoss(ConstrainedPolicyLoss):
         if self.symmetry is not None:
             s = self.symmetry.cost(self.actor_network, tensordict)
             s_thr = tensordict.get(self._SYM_KEY, None)
-            s_thr = (
-                self.symmetry.threshold(s, self.alpha) if s_thr is None else s_thr.reshape(-1)[0]
-            )
+            s_thr = self.symmetry_threshold(s) if s_thr is None else s_thr.reshape(-1)[0]
             s_arg = s_thr - s
             barrier = barrier + extended_log(s_arg, self.barrier_eps) / self.symmetry_t
             violated = violated + (s_arg <= self.barrier_eps).long()

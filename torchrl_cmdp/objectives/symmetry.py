@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
@@ -22,8 +21,8 @@ class SymmetryConstraint:
     privileged information) about the base's sagittal (XZ) plane and ``Ψ_a`` mirrors an action.
     Unlike the return-based costs it is a function of θ alone, so it enters the IPO objective
     directly (no advantage): ``log(D^i − cost(θ)) / t`` with the adaptive threshold
-    ``D^i = max(D, cost(θ_i) + α|D|)`` (per-step units; the log barrier's gradient is the same
-    in discounted units).
+    ``D^i = max(D, cost(θ_i) + α|D|)`` (:func:`~torchrl_cmdp.thresholds.adaptive_threshold`; per-step
+    units — the log barrier's gradient is the same in discounted units).
 
     Args:
         mirror_state: ``td ↦ td`` returning a copy of the batch with the actor's inputs mirrored.
@@ -63,6 +62,3 @@ class SymmetryConstraint:
         mu = _mean(actor.get_dist(inputs))
         mu_m = _mean(actor.get_dist(self.mirror_state(inputs.clone(False))))
         return (mu - self.mirror_action(mu_m)).abs().sum(-1).mean()
-
-    def threshold(self, current_cost: Tensor, alpha: float) -> Tensor:
-        return torch.clamp(current_cost.detach() + alpha * self.limit, min=self.limit)
