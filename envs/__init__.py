@@ -8,6 +8,7 @@
 * :mod:`envs.robots` — robot descriptions, built-in robots and external MJCF loading.
 """
 
+from envs.command_curriculum import CommandFocus
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
 from envs.constraints import (
     ENV_CONSTRAINTS,
@@ -26,6 +27,7 @@ from envs.robots import *  # noqa: F401,F403  (RobotSpec, built-in robots, MJCF 
 from envs.robots import __all__ as _robots_all
 
 __all__ = [
+    "CommandFocus",
     "DomainRandomization",
     "ENV_CONSTRAINTS",
     "TORQUE_COEFFICIENTS",

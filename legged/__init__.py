@@ -8,7 +8,7 @@ task suite) → ``legged`` (this application) → ``recipes/`` and ``benchmarks/
 
 from legged.runs import load_run
 from legged.student import RecurrentPolicy, StudentConfig, load_teacher, make_student
-from legged.teacher import TeacherConfig, make_agent, make_env, make_optimiser
+from legged.teacher import TeacherConfig, make_agent, make_constraints, make_env, make_optimiser
 
 __all__ = [
     "RecurrentPolicy",
@@ -17,6 +17,7 @@ __all__ = [
     "load_run",
     "load_teacher",
     "make_agent",
+    "make_constraints",
     "make_env",
     "make_optimiser",
     "make_student",
