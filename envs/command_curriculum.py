@@ -40,7 +40,8 @@ class CommandFocus:
         focus: the largest probability that a resampled command is single-axis (reached when one
             axis is followed perfectly and another not at all), in [0, 1].
         halflife_steps: half-life of the lag's sums, in policy steps (of all envs at once), ≥ 1.
-        power: p in the axis weights ℓ_a^p (larger: the most lagging axis takes more of the focus).
+        power: p in the axis weights (ℓ_a − min ℓ)^p (larger: the most lagging axis takes more of
+            the focus).
 
     Example:
         >>> import numpy as np

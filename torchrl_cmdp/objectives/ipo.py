@@ -117,12 +117,13 @@ class IPOLoss(ConstrainedPolicyLoss):
         self.symmetry = symmetry
         # The symmetry barrier uses the mean t (t is a scalar in the paper).
         self.symmetry_t = float(torch.as_tensor(barrier_t, dtype=torch.float32).flatten().mean())
-        self.alpha, self.adaptive = float(alpha), bool(adaptive)
+        self.alpha = float(alpha)
 
     def symmetry_threshold(self, cost: Tensor) -> Tensor:
         """The symmetry constraint's threshold at its current cost (the same adaptive rule, and
         the same ``adaptive`` switch, as the return-based constraints)."""
-        return adaptive_threshold(self.symmetry.limit, cost, self.alpha, enabled=self.adaptive)
+        th = self.threshold  # its alpha and switch, not copies of them
+        return adaptive_threshold(self.symmetry.limit, cost, th.alpha, enabled=th.enabled)
 
     _SYM_KEY = "_cmdp_symmetry_threshold"
 
