@@ -269,12 +269,13 @@ class CompiledTaskStep:
             ar(core.index.trunk_quat), ar(core.index.trunk_gyro), ar(core.index.trunk_linvel), ar(core.index.trunk_pos),
             core.index.foot_pos, core.index.foot_vel, core.index.foot_touch, core.index.contact, core.index.contact_body_index,
             core.phase_offsets, core.q_nominal, np.asarray(core.layout.history, dtype=np.int64),
-            (
-                cfg.policy_dt, cfg.sim_dt, cfg.gait_frequency, core.foot_radius, cfg.k_tracking,
-                float(cfg.tracking_kernel == "exp"), core.k_torque, cfg.k_smoothness,
-                cfg.fall_height_ratio * core.nominal_height, cfg.fall_tilt, core.nominal_height,
-                float(cfg.max_episode_steps),
-            ),
+        )  # fmt: skip
+        # the kernel's scalars; k_c (index 4) is filled in per step (it may follow the curriculum)
+        self._scalars = (
+            cfg.policy_dt, cfg.sim_dt, cfg.gait_frequency, core.foot_radius, cfg.k_tracking,
+            float(cfg.tracking_kernel == "exp"), core.k_torque, cfg.k_smoothness,
+            cfg.fall_height_ratio * core.nominal_height, cfg.fall_tilt, core.nominal_height,
+            float(cfg.max_episode_steps),
         )  # fmt: skip
         P = core.cfg.height_scan_points
         self._flat_ground = (
@@ -309,9 +310,11 @@ class CompiledTaskStep:
         foot_clearance = f(N, nl)
         command = core.command.copy()
         r = core.randomization
+        sc = self._scalars
+        scalars = sc[:4] + (core.k_tracking,) + sc[5:]
         task_step(
             states, sens, start_state, q_des, a, q_des if applied is None else applied,
-            np.ascontiguousarray(r.kp), np.ascontiguousarray(r.kd), *self._static,
+            np.ascontiguousarray(r.kp), np.ascontiguousarray(r.kd), *self._static, scalars,
             ground_feet, ground_base, ground_scan, core._scan_offsets, r.ground_friction, command,
             core.episode_time, core.step_count, core.air_time, core.swing_max, core.clearance,
             core.err_hist, core.q_des_hist, core.action_hist,

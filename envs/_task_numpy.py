@@ -69,14 +69,15 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
     body_contact = (contact_sub.any(1) @ core.index.geom_to_body) > 0
 
     # --- rewards
+    k_track = core.k_tracking  # from the lags before this step (as the compiled kernel)
     core._track_traversability(core.command[:, :2], lin_vel_b[:, :2])
     core._track_command_lag(core.command, lin_vel_b, ang_vel_b[:, 2])
     err_xy = ((core.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
     err_wz = (core.command[:, 2] - ang_vel_b[:, 2]) ** 2
     if cfg.tracking_kernel == "l2":
-        r_track = -cfg.k_tracking * (err_xy + err_wz)
+        r_track = -k_track * (err_xy + err_wz)
     else:
-        r_track = cfg.k_tracking * (np.exp(-err_xy) + np.exp(-1.5 * err_wz))
+        r_track = k_track * (np.exp(-err_xy) + np.exp(-1.5 * err_wz))
     r_torque = -core.k_torque * (tau**2).sum(-1).mean(1)
     q1, q2 = core.q_des_hist[:, 0], core.q_des_hist[:, 1]
     r_smooth = -cfg.k_smoothness * (

@@ -72,7 +72,12 @@ class LocomotionConfig:
     """Command-tracking reward: ``"l2"`` −k_c(‖Δv_xy‖² + Δω_z²) or ``"exp"``
     k_c(exp(−‖Δv_xy‖²) + exp(−1.5 Δω_z²))."""
     k_tracking: float = 10.0
-    """k_c."""
+    """k_c (with ``k_tracking_end``: its value while no axis is followed)."""
+    k_tracking_end: float | None = None
+    """Tracking-weight curriculum: k_c rises from ``k_tracking`` to this as the command
+    curriculum's mean lag ℓ̄ falls, k_c = k_tracking + (k_tracking_end − k_tracking)(1 − ℓ̄)
+    (needs ``command_focus`` > 0, whose lags it reads; with ``held_commands`` no lag is measured and
+    k_c = ``k_tracking``); None: k_c = ``k_tracking`` throughout."""
     k_smoothness: float = 0.06
     """k_s."""
     torque_scale: float = 1.0
@@ -196,6 +201,7 @@ class LocomotionConfig:
             ),
             "tracking_kernel": choice("l2", "exp"),
             "k_tracking": number(0, open_lo=False),
+            "k_tracking_end": optional(number(0, open_lo=False)),
             "k_smoothness": number(0, open_lo=False),
             "torque_scale": number(0, open_lo=False),
             "k_torque": optional(number(0, open_lo=False)),
@@ -229,6 +235,11 @@ class LocomotionConfig:
             raise ValueError(
                 f"LocomotionConfig.episode_length_s: must be ≥ one policy step "
                 f"({self.policy_dt:g} s), got {self.episode_length_s!r}"
+            )
+        if self.k_tracking_end is not None and self.command_focus <= 0:
+            raise ValueError(
+                "LocomotionConfig.k_tracking_end: follows the command curriculum's lag, so it "
+                f"needs command_focus > 0, got command_focus={self.command_focus!r}"
             )
         if self.com_height_ratio[0] <= 0:
             raise ValueError(

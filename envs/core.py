@@ -320,6 +320,16 @@ class LocomotionCore:
             tracked = np.concatenate([lin_vel[:, :2], yaw_rate.reshape(-1, 1)], axis=1)
             self.command_focus.update(command, tracked)
 
+    @property
+    def k_tracking(self) -> float:
+        """This step's tracking weight k_c: ``cfg.k_tracking``, or with ``cfg.k_tracking_end``
+        the curriculum's value k_tracking + (k_tracking_end − k_tracking)(1 − mean lag)."""
+        cfg, focus = self.cfg, self.command_focus
+        if cfg.k_tracking_end is None or focus is None:
+            return float(cfg.k_tracking)
+        learned = 1.0 - float(focus.lag.mean())
+        return float(cfg.k_tracking + (cfg.k_tracking_end - cfg.k_tracking) * learned)
+
     def _resample_due_commands(self) -> np.ndarray:
         """Draws new commands where their resample time has come; returns those rows. They take
         effect from the next observation on (r_t used the command in o_t)."""

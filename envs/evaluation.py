@@ -136,7 +136,7 @@ def evaluate_policy(
         )
     # the metric is defined on the uniform command ranges, whatever mixture training drew from
     cfg = replace(config, num_envs=num_envs, seed=seed, command_keep_prob=(1.0, 1.0, 1.0),
-                  command_focus=0.0)  # fmt: skip
+                  command_focus=0.0, k_tracking_end=None)  # fmt: skip
     base = LeggedLocomotion(cfg)
     curriculum = base.core.curriculum
     if terrain_curriculum_state is not None:

@@ -144,6 +144,9 @@ class TeacherConfig:
     k_tracking: float = 30.0
     """k_c of the tracking reward (paper: 10). 30: with 10 the torque term outweighs what a first
     lateral step earns, and the walker never learns one (evidence: "Why the defaults")."""
+    k_tracking_end: float | None = None
+    """Tracking-weight curriculum: k_c rises from ``k_tracking`` to this as the command lags fall
+    (``envs.LocomotionConfig.k_tracking_end``; needs ``command_focus`` > 0); None: constant."""
     k_smoothness: float = 0.06
     """k_s of the smoothness reward."""
     torque_scale: float = 0.5
@@ -332,6 +335,7 @@ class TeacherConfig:
             decimation=self.decimation,
             tracking_kernel=self.tracking_kernel,
             k_tracking=self.k_tracking,
+            k_tracking_end=self.k_tracking_end,
             k_smoothness=self.k_smoothness,
             torque_scale=self.torque_scale,
             command_vx=as_tuple(self.command_vx),
@@ -357,6 +361,7 @@ TeacherConfig.LEGACY_DEFAULTS = {
     "std_decay_steps": 0,
     "command_focus": 0.0,
     "command_focus_halflife_steps": 250.0,
+    "k_tracking_end": None,
 }
 
 PRESETS: dict[str, dict] = {

@@ -274,6 +274,7 @@ def main(argv: list[str] | None = None) -> Path:
         if core.command_focus is not None:  # the command curriculum's per-axis lag
             row.update({f"command_lag/{a}": float(v)
                         for a, v in zip(core.command_focus.AXES, core.command_focus.lag)})  # fmt: skip
+            row["k_tracking"] = core.k_tracking
         t3 = time.perf_counter()
         if symmetry is not None:
             with torch.no_grad():

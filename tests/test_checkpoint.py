@@ -90,6 +90,8 @@ class _Cfg:
     """Name."""
     preset: str = "default"
     """Preset."""
+    gain: float | None = None
+    """Optional number."""
 
 
 PRESETS = {"default": {}, "fast": {"lr": 1e-2, "cells": (8,)}}
@@ -108,6 +110,10 @@ def test_parse_config_precedence_and_field_types():
     assert cfg.lr == 0.5 and cfg.cells == (3, 4) and cfg.video is False
     assert cfg.limits == {"contact_velocity": 0.1, "gait_pattern": 0.3}
     assert field_docs(_Cfg)["cells"] == "Hidden layers."
+    assert parse_config(_Cfg, PRESETS, ["--gain", "2.5"])[0].gain == 2.5
+    assert parse_config(_Cfg, PRESETS, ["--gain", "2.5", "--gain", "None"])[0].gain is None
+    with pytest.raises(SystemExit):
+        parse_config(_Cfg, PRESETS, ["--gain", "lots"])
     with pytest.raises(SystemExit):
         parse_config(_Cfg, PRESETS, ["--preset", "nope"])
     with pytest.raises(SystemExit):

@@ -108,6 +108,49 @@ def test_the_env_feeds_the_lag_its_own_commands_and_velocities(kernel):
     assert (core.command_focus.lag > 0.8).all(), core.command_focus.lag
 
 
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+def test_the_tracking_weight_follows_the_mean_lag(kernel):
+    """k_c = k_tracking + (k_tracking_end − k_tracking)(1 − mean ℓ), ℓ from before the step: the
+    tracking reward each step returns is −k_c × its tracking error, k_c recomputed by hand from
+    the lag sums (set here as if v_x were followed and ω_z half), then from the sums the steps
+    themselves accumulate."""
+    cfg = envs.LocomotionConfig(num_envs=5, command_focus=0.5, command_focus_halflife_steps=4,
+                                k_tracking=10.0, k_tracking_end=50.0, task_kernel=kernel,
+                                seed=2)  # fmt: skip
+    core = envs.LocomotionCore(cfg)
+    core.reset()
+    assert core.k_tracking == 10.0  # every axis lags fully at the start
+    core.command_focus.err_sq = np.array([0.0, 1.0, 0.5])  # lags (0, 1, 0.5): mean 0.5
+    assert core.k_tracking == pytest.approx(30.0)
+    rng = np.random.default_rng(4)
+    seen = set()
+    for _ in range(25):
+        f = core.command_focus
+        lag = np.clip(f.err_sq / f.cmd_sq, 0, 1)
+        k = 10.0 + 40.0 * (1.0 - lag.mean())
+        out = core.step(rng.normal(0, 0.2, (5, core.nj)))
+        np.testing.assert_allclose(
+            out["reward_terms"]["tracking"], -k * out["signals"]["tracking_error"][:, 0],
+            rtol=1e-5, atol=1e-6,
+        )  # fmt: skip
+        seen.add(round(k, 3))
+        core.reset(out["terminated"] | out["truncated"])
+    assert len(seen) >= 4  # the weight moved with the lags (30 → ~10 as noise lags fully)
+
+
+def test_the_tracking_weight_needs_the_command_curriculum():
+    with pytest.raises(ValueError, match="k_tracking_end: .*needs command_focus > 0"):
+        envs.LocomotionConfig(k_tracking_end=30.0).validate()
+    with pytest.raises(ValueError, match="TeacherConfig.k_tracking_end: must be a finite"):
+        replace(TeacherConfig(), k_tracking_end=-1.0).validate()
+    with pytest.raises(ValueError, match="TeacherConfig.k_tracking_end"):
+        replace(TeacherConfig(), k_tracking_end=30.0, command_focus=0.0).validate()
+    # held-command probes measure no lag: k_c stays k_tracking
+    held = envs.LocomotionConfig(num_envs=1, command_focus=1.0, k_tracking_end=50.0,
+                                 held_commands=((1.0, 0, 0),))  # fmt: skip
+    assert envs.LocomotionCore(held).k_tracking == 10.0
+
+
 def test_a_restored_env_continues_the_same_commands_and_lag():
     cfg = envs.LocomotionConfig(num_envs=4, command_focus=0.9, command_resample_s=0.2, seed=5)
     a = envs.LocomotionCore(cfg)
@@ -148,6 +191,9 @@ def test_off_by_default_and_never_in_probes_or_evaluation():
     focused = evaluate_policy(policy, replace(base, command_focus=1.0), num_envs=2, seconds=0.4,
                               seed=7)  # fmt: skip
     assert plain == focused
+    weighted = evaluate_policy(policy, replace(base, command_focus=1.0, k_tracking_end=50.0),
+                               num_envs=2, seconds=0.4, seed=7)  # fmt: skip
+    assert plain == weighted  # (its rewards at k_tracking)
 
 
 @pytest.mark.parametrize(

@@ -27,8 +27,9 @@ def _flatten(out: dict, prefix: str = "") -> dict:
         dict(robot="anymal_c", tracking_kernel="exp", decimation=2),
         dict(robot="biped", terrain="mixed", terrain_stage=3, terrain_curriculum="curriculum",
              randomization=DomainRandomization.paper()),
+        dict(robot="go1", command_focus=0.8, command_focus_halflife_steps=3, k_tracking_end=60.0),
     ],
-    ids=["go1-flat", "anymal_c-exp-100Hz", "biped-terrain-DR"],
+    ids=["go1-flat", "anymal_c-exp-100Hz", "biped-terrain-DR", "go1-tracking-curriculum"],
 )  # fmt: skip
 def test_compiled_step_equals_numpy_reference(overrides):
     """60 steps (with falls, resets and command resamples) of both paths from the same seed:

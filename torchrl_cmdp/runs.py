@@ -39,6 +39,7 @@ import signal
 import sys
 import threading
 import time
+import types
 import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -141,6 +142,16 @@ def run_field_rules(config) -> dict[str, tuple[type, Any, str]]:
     return rules
 
 
+def _optional(parse):
+    """An argparse type for an optional field: ``none`` (any case) → None, else ``parse``."""
+
+    def parse_optional(text: str):
+        return None if text.strip().lower() == "none" else parse(text)
+
+    parse_optional.__name__ = getattr(parse, "__name__", "value")  # argparse's error names it
+    return parse_optional
+
+
 def _parse_bool(text: str) -> bool:
     low = text.strip().lower()
     if low in ("1", "true", "yes", "on"):
@@ -204,8 +215,12 @@ def parse_config(
                 **kw,
             )
             continue
-        if origin is tuple:
-            args = typing.get_args(hint)
+        args = typing.get_args(hint)
+        if origin in (typing.Union, types.UnionType) and type(None) in args:
+            # ``float | None``: a value, or "none" for None
+            inner = next(a for a in args if a is not type(None))
+            kw.update(type=_optional(inner), metavar=f"{inner.__name__.upper()}|none")
+        elif origin is tuple:
             kw.update(type=args[0], nargs="+")
         elif hint is bool:
             kw.update(type=_parse_bool, metavar="BOOL")
