@@ -3,7 +3,7 @@
 * :class:`LeggedLocomotion` — the batched TorchRL env (``batch_size=[N]``) over
   :class:`~envs.core.LocomotionCore`, configured by :class:`LocomotionConfig`;
 * :func:`paper_constraints`, :func:`paper_cost_transform` (a compiled
-  :class:`PaperCostTransform`), :func:`symmetry_constraint` — the paper's 11 constraints;
+  :class:`PaperCostTransform`), :func:`paper_policy_costs` (symmetry) — the paper's 11 constraints;
 * :func:`load` — a ``dm_env.Environment`` view (one env) over the same task code;
 * :mod:`envs.robots` — robot descriptions, built-in robots and external MJCF loading.
 """
@@ -17,7 +17,8 @@ from envs.constraints import (
     paper_constraints,
     paper_cost_terms,
     paper_cost_transform,
-    symmetry_constraint,
+    paper_policy_costs,
+    symmetry_cost,
 )
 from envs.core import LocomotionCore
 from envs.dm_env_view import TASKS, LocomotionDMEnv, load
@@ -42,6 +43,7 @@ __all__ = [
     "paper_constraints",
     "paper_cost_terms",
     "paper_cost_transform",
-    "symmetry_constraint",
+    "paper_policy_costs",
+    "symmetry_cost",
     *_robots_all,
 ]

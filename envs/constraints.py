@@ -1,9 +1,10 @@
 """The paper's constraints for the legged suite: limits per robot class, cost terms, mirror maps.
 
-Ten constraints are measured by the env (``("signals", ...)`` → :class:`CostTransform`); the
-eleventh, symmetry ``‖μ(s) − Ψ_a(μ(Ψ_s(s)))‖₁``, depends on the policy and is a differentiable
-:class:`~torchrl_cmdp.objectives.SymmetryConstraint` inside the IPO objective, built from
-:func:`mirror_functions`.
+:func:`paper_constraints` is the one table of all eleven. Ten are measured by the env
+(``("signals", ...)`` → :class:`CostTransform`: the set's ``measured`` part); the eleventh,
+symmetry ``‖μ(s) − Ψ_a(μ(Ψ_s(s)))‖₁``, is a :class:`~torchrl_cmdp.PolicyConstraint` whose
+differentiable cost (:func:`symmetry_cost`, a :class:`~torchrl_cmdp.SymmetryCost` built from
+:func:`mirror_functions`) the IPO objective bounds directly.
 """
 
 from __future__ import annotations
@@ -14,8 +15,13 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_cmdp import AverageConstraint, ConstraintSet, ProbabilisticConstraint
-from torchrl_cmdp.objectives import SymmetryConstraint
+from torchrl_cmdp import (
+    AverageConstraint,
+    ConstraintSet,
+    PolicyConstraint,
+    ProbabilisticConstraint,
+    SymmetryCost,
+)
 from torchrl_cmdp.transforms import (
     CostTransform,
     Indicator,
@@ -35,7 +41,8 @@ __all__ = [
     "paper_cost_transform",
     "PaperCostTransform",
     "mirror_functions",
-    "symmetry_constraint",
+    "paper_policy_costs",
+    "symmetry_cost",
 ]
 
 #: per robot class: (contact velocity [m/s], foot clearance [m], foot height limit [m])
@@ -61,10 +68,15 @@ ENV_CONSTRAINTS = (
 )
 
 
-def paper_constraints(
-    robot: str, *, include_symmetry: bool = False, **limit_overrides: float
-) -> ConstraintSet:
-    """The paper's constraint table for ``robot`` (limits overridable by name)."""
+def paper_constraints(robot: str, **limit_overrides: float) -> ConstraintSet:
+    """The paper's 11 constraints for ``robot`` (limits overridable by name): the 10 the env
+    measures, in :data:`ENV_CONSTRAINTS` order (the set's ``measured`` part), then symmetry.
+
+    Example:
+        >>> cs = paper_constraints("go1", symmetry=0.05)
+        >>> len(cs), len(cs.measured), cs["symmetry"].limit, cs["foot_clearance"].limit
+        (11, 10, 0.05, -0.05)
+    """
     cv, fc, fh = _CLASS_LIMITS[_ROBOT_CLASS.get(robot, "default")]
     cs = [
         ProbabilisticConstraint("joint_position", 0.025),
@@ -78,8 +90,7 @@ def paper_constraints(
         AverageConstraint("foot_clearance", fc, unit="m"),
         AverageConstraint("foot_height", fh, unit="m"),
     ]
-    if include_symmetry:
-        cs.append(AverageConstraint("symmetry", 0.1, unit="rad"))
+    cs.append(PolicyConstraint("symmetry", 0.1, unit="rad"))
     out = ConstraintSet(cs)
     return out.with_limits(limit_overrides) if limit_overrides else out
 
@@ -184,7 +195,8 @@ def paper_cost_transform(
     (a :class:`PaperCostTransform`; ``fused=False`` evaluates the terms one by one).
 
     ``constraints``: the set the rest of the run uses (the loss, the critic's K, the report), so
-    that one object carries the limits everywhere; ``None`` builds :func:`paper_constraints` for
+    that one object carries the limits everywhere (its ``measured`` part is costed; policy
+    constraints such as symmetry are the loss's); ``None`` builds :func:`paper_constraints` for
     the env's robot with ``limit_overrides``."""
     core = env.core if hasattr(env, "core") else env.base_env.core
     if constraints is None:
@@ -193,12 +205,13 @@ def paper_cost_transform(
         raise ValueError(
             "paper_cost_transform: give the limits in the ConstraintSet or as overrides, not both"
         )
-    if list(constraints.names) != list(ENV_CONSTRAINTS):
+    measured = constraints.measured
+    if list(measured.names) != list(ENV_CONSTRAINTS):
         raise ValueError(
             f"paper_cost_transform: constraints must be the env-measured {list(ENV_CONSTRAINTS)} "
-            f"in this order, got {list(constraints.names)}"
+            f"in this order, got {list(measured.names)}"
         )
-    return PaperCostTransform(constraints, core, fused=fused)
+    return PaperCostTransform(measured, core, fused=fused)
 
 
 # ---------------------------------------------------------------------- symmetry
@@ -319,9 +332,20 @@ def mirror_functions(
     return mirror_state, mirror_action
 
 
-def symmetry_constraint(
-    core, limit: float = 0.1, max_samples: int | None = None
-) -> SymmetryConstraint:
-    """The paper's symmetry constraint (limit 0.1) for the robot of ``core``."""
+def symmetry_cost(core, max_samples: int | None = None) -> SymmetryCost:
+    """The symmetry constraint's differentiable cost for the robot of ``core``."""
     mirror_state, mirror_action = mirror_functions(core)
-    return SymmetryConstraint(mirror_state, mirror_action, limit=limit, max_samples=max_samples)
+    return SymmetryCost(mirror_state, mirror_action, max_samples=max_samples)
+
+
+def paper_policy_costs(
+    core, constraints: ConstraintSet, max_samples: int | None = None
+) -> dict[str, SymmetryCost]:
+    """``{name: cost}`` for the policy constraints of ``constraints`` (the paper's: symmetry),
+    as :class:`~torchrl_cmdp.objectives.IPOLoss` and :func:`envs.evaluate_policy` take them."""
+    unknown = [n for n in constraints.policy.names if n != "symmetry"]
+    if unknown:
+        raise ValueError(f"paper_policy_costs: no cost for policy constraint(s) {unknown}")
+    if "symmetry" not in constraints.policy.names:
+        return {}
+    return {"symmetry": symmetry_cost(core, max_samples=max_samples)}

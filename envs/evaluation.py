@@ -23,6 +23,7 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 
 import numpy as np
@@ -36,6 +37,7 @@ from envs.config import LocomotionConfig
 from envs.constraints import paper_constraints, paper_cost_transform
 from envs.locomotion import LeggedLocomotion
 from envs.measures import command_progress
+from torchrl_cmdp import ConstraintSet
 
 __all__ = [
     "command_response",
@@ -107,8 +109,8 @@ def evaluate_policy(
     num_envs: int = 64,
     seconds: float = 10.0,
     seed: int = 12345,
-    limits: dict[str, float] | None = None,
-    symmetry=None,
+    constraints: ConstraintSet | None = None,
+    policy_costs: Mapping[str, Callable] | None = None,
     env_transforms=(),
     terrain_curriculum_state: dict | None = None,
 ) -> dict[str, float]:
@@ -121,9 +123,10 @@ def evaluate_policy(
             paper's metric).
         num_envs, seconds: evaluation batch and horizon (paper metric: 64 envs × 10 s).
         seed: evaluation seed (fixed, so every checkpoint sees the same commands).
-        limits: constraint-limit overrides used in training (for ``cost/<name>`` units only).
-        symmetry: a :class:`~torchrl_cmdp.objectives.SymmetryConstraint` to measure
-            ``cost/symmetry`` on the visited states.
+        constraints: the run's constraint set (default: :func:`paper_constraints` of the robot);
+            its measured part gives the ``cost/<name>`` columns.
+        policy_costs: ``{name: cost}`` of policy constraints (:func:`paper_policy_costs`), each
+            measured as ``cost/<name>`` on 8192 of the visited states.
         env_transforms: extra transforms (e.g. a student's ``InitTracker`` and hidden-state primer).
         terrain_curriculum_state: a training env's ``TerrainCurriculum.state_dict()``: the tiles
             are drawn from its caps (uniform in ``[0, cap]`` per type, as training's next
@@ -148,20 +151,22 @@ def evaluate_policy(
             )
         curriculum.load_state_dict(terrain_curriculum_state)
         curriculum.frozen = True  # the evaluation's episodes do not move the caps
-    env = TransformedEnv(base, paper_cost_transform(base, **(limits or {})))
+    cs = paper_constraints(cfg.robot) if constraints is None else constraints
+    env = TransformedEnv(base, paper_cost_transform(base, cs))
     for t in env_transforms:
         env.append_transform(t)
-    names = paper_constraints(cfg.robot, **(limits or {})).names
+    names = cs.measured.names
     steps = max(1, int(round(seconds / cfg.policy_dt)))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.reset()  # draws the first tiles (from the caps, on a curriculum)
         stages = None if base.core.tiles is None else base.core.tiles.tile_stage.copy()
         ro = env.rollout(steps, policy, break_when_any_done=False, auto_reset=False, tensordict=td)
         out = summarize_rollout(ro, env, names, cfg.policy_dt)
-        if symmetry is not None:
+        if policy_costs:
             flat = ro.reshape(-1)
             idx = torch.from_numpy(np.random.default_rng(0).permutation(flat.numel())[:8192])
-            out["cost/symmetry"] = float(symmetry.cost(policy, flat[idx]))
+            for name, cost in policy_costs.items():
+                out[f"cost/{name}"] = float(cost(policy, flat[idx]))
     out["instabilities"] = float(base.instability_count)
     if stages is not None:
         out["terrain_mean_stage"] = float(stages.mean())

@@ -44,9 +44,9 @@ def constraint_line(
     costs: Sequence[float] | None,
     *,
     header: bool = False,
-    extra: Mapping[str, float] | None = None,
 ) -> str:
-    """``jp .010/.025✓ jv …`` (or the limits when ``header``)."""
+    """``jp 0.010✓ jv …`` — each constraint's cost (in the set's order) against its limit — or
+    the limits when ``header``."""
     parts = []
     for i, c in enumerate(constraints):
         short = _SHORT.get(c.name, c.name[:4])
@@ -54,8 +54,6 @@ def constraint_line(
             parts.append(f"{short}≤{c.limit:g}")
         else:
             parts.append(f"{short} {costs[i]:.3f}{'✓' if costs[i] <= c.limit else '✗'}")
-    for name, value in (extra or {}).items():
-        parts.append(f"{_SHORT.get(name, name)} {value:.3f}")
     return ("limits: " if header else "") + "  ".join(parts)
 
 
@@ -72,8 +70,6 @@ def plot_run(
     rows: Sequence[Mapping[str, float]],
     constraints: ConstraintSet,
     plots: Path,
-    *,
-    symmetry_limit=None,
 ):
     """Writes the three PNGs from metrics rows; returns their paths."""
     plt = _plt()
@@ -104,10 +100,7 @@ def plot_run(
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
-    names = list(constraints.names) + (["symmetry"] if symmetry_limit is not None else [])
-    limits = [c.limit for c in constraints] + (
-        [symmetry_limit] if symmetry_limit is not None else []
-    )
+    names, limits = constraints.names, [c.limit for c in constraints]
     cols = 4
     nrow = math.ceil(len(names) / cols)
     fig, axes = plt.subplots(nrow, cols, figsize=(3.2 * cols, 2.4 * nrow), squeeze=False)
@@ -173,7 +166,6 @@ def write_report(
     *,
     actor=None,
     env_config=None,
-    symmetry_limit: float | None = None,
     title: str = "Teacher",
     video_seconds: float = 6.0,
     command_response: Sequence[Mapping[str, float]] | None = None,
@@ -186,7 +178,7 @@ def write_report(
     """
     rows = metrics.rows
     last = metrics.last
-    plot_paths = plot_run(rows, constraints, run.plots, symmetry_limit=symmetry_limit)
+    plot_paths = plot_run(rows, constraints, run.plots)
     probe_lines: list[str] = []
     if command_response:
         from envs.command_response import (
@@ -210,7 +202,6 @@ def write_report(
             *command_response_table(command_response),
             "",
         ]
-    names = list(constraints) + ([None] if symmetry_limit is not None else [])
     lines = [
         f"# {title} report — `{getattr(run, 'name', run.path.name)}`",
         "",
@@ -226,11 +217,8 @@ def write_report(
         "|---|---|---|---|---|---|",
     ]
     n_ok = 0
-    for c in names:
-        if c is None:
-            name, kind, lim, unit = "symmetry", "average", symmetry_limit, "rad"
-        else:
-            name, kind, lim, unit = c.name, c.kind, c.limit, getattr(c, "unit", "") or ""
+    for c in constraints:
+        name, kind, lim, unit = c.name, c.kind, c.limit, getattr(c, "unit", "") or ""
         ev = final.get(f"cost/{name}", float("nan"))
         tr = last.get(f"cost/{name}", float("nan"))
         ok = ev <= lim
@@ -245,7 +233,7 @@ def write_report(
     )
     lines += [
         "",
-        f"**{n_ok} / {len(names)} constraints satisfied** in evaluation.",
+        f"**{n_ok} / {len(constraints)} constraints satisfied** in evaluation.",
         "",
         "## Task metrics (evaluation)",
         "",
@@ -273,12 +261,10 @@ def write_report(
         "",
     ]
     if actor is not None:
-        # the env-measured constraints' overrides (symmetry is not drawn in the caption)
-        limits = {k: v for k, v in (getattr(cfg, "limits", {}) or {}).items() if k != "symmetry"}
         note = render_video(actor, env_config, run.path / "video.mp4", seconds=video_seconds,
-                            limits=limits)  # fmt: skip
+                            constraints=constraints)  # fmt: skip
         montage = render_probe_montage(actor, env_config, run.path / "probe_montage.mp4",
-                                       limits=limits)  # fmt: skip
+                                       constraints=constraints)  # fmt: skip
         if (run.path / "probe_montage.png").is_file() and montage.startswith("probe montage"):
             montage += "\n\n![probe montage](probe_montage.png)"
         note = f"{note}\n\n{montage}"

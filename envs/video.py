@@ -146,7 +146,7 @@ def _caption(frame: np.ndarray, title: str, command, measured, t: float, names, 
 def _rollout_frames(policy, config, *, seconds: float, seed: int, width: int, height: int,
                     held: Sequence[Sequence[float]] = (), titles: Sequence[str] = ("",),
                     make_transforms: Callable | None = None, azimuth_offset: float = -35.0,
-                    limits: dict | None = None) -> list[list[np.ndarray]]:  # fmt: skip
+                    constraints=None) -> list[list[np.ndarray]]:  # fmt: skip
     """Frames of each env of one batched deterministic rollout (one env per held command, or
     one env with training commands when ``held`` is empty)."""
     import mujoco
@@ -162,7 +162,7 @@ def _rollout_frames(policy, config, *, seconds: float, seed: int, width: int, he
                   episode_length_s=max(config.episode_length_s, 2 * seconds))  # fmt: skip
     base = LeggedLocomotion(cfg)
     core = base.core
-    cost_t = paper_cost_transform(base, **(limits or {}))
+    cost_t = paper_cost_transform(base, constraints)
     env = TransformedEnv(base, Compose(cost_t, *(make_transforms() if make_transforms else ())))
     constraints = list(cost_t.constraints)
     models = [core._dr.models[i] if core._dr.models is not None else core.model for i in range(n)]
@@ -207,16 +207,16 @@ def _write(path: Path, frames: list[np.ndarray], fps: float) -> None:
 
 
 def render_video(policy, config, path: Path, *, seconds: float = 6.0, seed: int = 7,
-                 width: int = 640, height: int = 480, limits: dict | None = None) -> str:  # fmt: skip
+                 width: int = 640, height: int = 480, constraints=None) -> str:  # fmt: skip
     """Renders one deterministic episode of one env to MP4 (50 fps: every policy step); returns
-    a one-line note of what happened. ``limits``: the run's constraint-limit overrides (what
-    the caption calls touched)."""
+    a one-line note of what happened. ``constraints``: the run's ``ConstraintSet`` (what the
+    caption calls touched; default: the paper's)."""
     missing = _unavailable()
     if missing:
         return missing
     try:
         (frames,) = _rollout_frames(policy, config, seconds=seconds, seed=seed, width=width,
-                                    height=height, limits=limits)  # fmt: skip
+                                    height=height, constraints=constraints)  # fmt: skip
         _write(Path(path), frames, 1 / config.policy_dt)
     except Exception as err:  # noqa: BLE001  (no GL backend, codec, …: any of several errors)
         first = str(err).splitlines()[0] if str(err) else ""
@@ -231,7 +231,7 @@ def render_probe_montage(policy, config, path: Path, *, commands=PROBE_COMMANDS,
                          names: Sequence[str] = PROBE_NAMES, seconds: float = 2.5, seed: int = 7,
                          width: int = 640, height: int = 480,
                          make_transforms: Callable | None = None,
-                         limits: dict | None = None) -> str:  # fmt: skip
+                         constraints=None) -> str:  # fmt: skip
     """One titled clip per held probe command, in sequence, to MP4, and ``path`` with ``.png``:
     a still tiling each probe's last frame (4 per row). Returns a one-line note."""
     missing = _unavailable()
@@ -243,7 +243,7 @@ def render_probe_montage(policy, config, path: Path, *, commands=PROBE_COMMANDS,
     try:
         clips = _rollout_frames(policy, config, seconds=seconds, seed=seed, width=width,
                                 height=height, held=commands, titles=titles,
-                                make_transforms=make_transforms, limits=limits)  # fmt: skip
+                                make_transforms=make_transforms, constraints=constraints)  # fmt: skip
         _write(path, [f for clip in clips for f in clip], 1 / config.policy_dt)
         _still(path.with_suffix(".png"), [clip[-1] for clip in clips])
     except Exception as err:  # noqa: BLE001

@@ -297,29 +297,13 @@ class TeacherConfig:
             for k, v in self.limits.items():
                 if not (isinstance(v, (int, float)) and math.isfinite(v)):
                     raise ValueError(f"{k}={v!r} must be a finite number")
-            if "symmetry" in self.limits:
-                if not self.symmetry:
-                    raise ValueError("symmetry: a limit is given but the constraint is off "
-                                     "(--symmetry false)")  # fmt: skip
-                if not self.limits["symmetry"] > 0:
-                    raise ValueError(f"symmetry={self.limits['symmetry']!r} must be > 0 (the "
-                                     "cost is a mean absolute action difference)")  # fmt: skip
-            envs.paper_constraints(self.robot, include_symmetry=True, **self.limits)
+            if "symmetry" in self.limits and not self.symmetry:
+                raise ValueError("symmetry: a limit is given but the constraint is off "
+                                 "(--symmetry false)")  # fmt: skip
+            envs.paper_constraints(self.robot, **self.limits)
         except (ValueError, TypeError, KeyError) as err:
             raise ValueError(f"TeacherConfig.limits: {str(err).strip(chr(39))}") from None
         return self
-
-    def env_limits(self) -> dict[str, float]:
-        """The limit overrides of the 10 env-measured constraints (``limits`` less symmetry)."""
-        return {k: v for k, v in self.limits.items() if k != "symmetry"}
-
-    def symmetry_limit(self) -> float | None:
-        """The symmetry constraint's limit (the paper's 0.1 unless overridden); ``None`` with
-        ``symmetry`` off. (Only the IPO methods optimise it; evaluations report it for every run.)"""
-        if not self.symmetry:
-            return None
-        cs = envs.paper_constraints(self.robot, include_symmetry=True, **self.limits)
-        return float(cs[cs.index("symmetry")].limit)
 
     def env_config(self, num_envs: int | None = None, seed: int | None = None):
         """The :class:`envs.LocomotionConfig` of this run's training env."""
@@ -389,9 +373,11 @@ PRESETS: dict[str, dict] = {
 
 
 def make_constraints(cfg: TeacherConfig) -> ConstraintSet:
-    """The 10 env-measured constraints with this run's limits — built once per run and handed to
-    the env's cost transform, the loss and the cost critic (its K)."""
-    return envs.paper_constraints(cfg.robot, **cfg.env_limits())
+    """The paper's 11 constraints with this run's limits (10 without symmetry, ``--symmetry
+    false``) — built once per run and handed to the env's cost transform, the loss, the cost
+    critic (its K: the 10 measured ones), evaluation and the report."""
+    cs = envs.paper_constraints(cfg.robot, **cfg.limits)
+    return cs if cfg.symmetry else ConstraintSet([c for c in cs if c.name != "symmetry"])
 
 
 def make_env(
@@ -407,8 +393,8 @@ def make_env(
 def make_agent(
     cfg: TeacherConfig, core, constraints: ConstraintSet | None = None
 ) -> tuple[TeacherActor, ValueOperator, MultiHeadCostValue]:
-    """Actor, value critic and a cost critic with one head per constraint of ``constraints``
-    (default: the 10 env-measured ones)."""
+    """Actor, value critic and a cost critic with one head per measured constraint of
+    ``constraints`` (default: :func:`make_constraints`'s 10)."""
     actor = TeacherActor(
         core.obs_dim,
         core.priv_dim,
@@ -431,7 +417,7 @@ def make_agent(
     value = ValueOperator(value_net, in_keys=["observation", "privileged"])
     cost_value = MultiHeadCostValue(
         ["observation", "privileged"],
-        len(envs.ENV_CONSTRAINTS) if constraints is None else len(constraints),
+        len((make_constraints(cfg) if constraints is None else constraints).measured),
         in_features=width,
         num_cells=list(cfg.critic_cells),
         normalize_inputs=cfg.normalize_inputs,
@@ -440,29 +426,30 @@ def make_agent(
 
 
 def make_optimiser(cfg: TeacherConfig, actor, value, cost_value, core, constraints: ConstraintSet):
-    """The policy loss and its updater for ``cfg.algorithm``."""
+    """The policy loss and its updater for ``cfg.algorithm``, and the policy constraints' costs
+    ``{name: cost}`` (symmetry; optimised by the IPO methods, measured for every algorithm)."""
     algo = cfg.algorithm
     reward_only = algo in ("trpo", "ppo")
     cs = ConstraintSet([], allow_empty=True) if reward_only else constraints
     common = dict(gamma=cfg.gamma, critic_network=value)
     if not reward_only:
         common["cost_critic_network"] = cost_value
-    limit = cfg.symmetry_limit() if algo.startswith("ipo") else None
-    symmetry = (
-        None
-        if limit is None
-        else envs.symmetry_constraint(core, limit=limit, max_samples=cfg.symmetry_samples or None)
-    )
+    # the policy constraints' costs (symmetry): measured for every algorithm, optimised by IPO
+    policy_costs = envs.paper_policy_costs(core, constraints, cfg.symmetry_samples or None)
+    if not algo.startswith("ipo"):
+        cs = cs.measured
     first_order = dict(lr=cfg.policy_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches)
     trust = dict(max_kl=cfg.max_kl, fvp_subsample=cfg.fvp_subsample, cg_iters=cfg.cg_iters)
     if algo in ("ipo-trpo", "trpo"):
         loss = IPOLoss(
-            actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha, symmetry=symmetry, **common
-        )
+            actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha,
+            policy_costs=policy_costs if algo == "ipo-trpo" else None, **common,
+        )  # fmt: skip
         updater = TrustRegionUpdater(loss, **trust)
     elif algo in ("ipo-ppo", "ppo"):
         loss = IPOLoss(
-            actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha, symmetry=symmetry,
+            actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha,
+            policy_costs=policy_costs if algo == "ipo-ppo" else None,
             clip_epsilon=cfg.clip_epsilon, **common,
         )  # fmt: skip
         updater = FirstOrderUpdater(loss, **first_order)
@@ -478,7 +465,7 @@ def make_optimiser(cfg: TeacherConfig, actor, value, cost_value, core, constrain
     else:
         raise ValueError(f"TeacherConfig: 'algorithm' must be one of {ALGORITHMS}, got {algo!r}.")
     loss.make_value_estimator(lmbda=cfg.lmbda)
-    return loss, updater, symmetry
+    return loss, updater, policy_costs
 
 
 def scheduled_std(cfg: TeacherConfig, steps: int) -> float | None:

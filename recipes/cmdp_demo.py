@@ -62,8 +62,8 @@ def main() -> None:
     torch.manual_seed(cfg.seed)
 
     base = envs.LeggedLocomotion(robot=cfg.robot, num_envs=cfg.num_envs, seed=cfg.seed)
-    constraints = envs.paper_constraints(cfg.robot)
-    env = TransformedEnv(base, envs.paper_cost_transform(base))
+    constraints = envs.paper_constraints(cfg.robot)  # all 11: 10 measured + symmetry
+    env = TransformedEnv(base, envs.paper_cost_transform(base, constraints))
     core = base.core
     actor = TeacherActor(core.obs_dim, core.priv_dim, core.nj, latent_dim=16, init_std=0.3)
     value = ValueOperator(
@@ -77,15 +77,16 @@ def main() -> None:
     )
     cost_value = MultiHeadCostValue(
         ["observation", "privileged"],
-        len(constraints),
+        len(constraints.measured),  # one head per env-measured cost
         in_features=core.obs_dim + core.priv_dim,
         num_cells=[256, 128],
     )
+    policy_costs = envs.paper_policy_costs(core, constraints)  # {"symmetry": SymmetryCost}
     loss = IPOLoss(
         actor,
         constraints,
         gamma=cfg.gamma,
-        symmetry=envs.symmetry_constraint(core),
+        policy_costs=policy_costs,
         critic_network=value,
         cost_critic_network=cost_value,
     )
@@ -117,12 +118,14 @@ def main() -> None:
                 critic_opt.zero_grad()
                 critic_loss.total(critic_loss(flat[idx])).backward()
                 critic_opt.step()
-        cost = batch["next", "cost"].reshape(-1, len(constraints)).mean(0)
+        cost = batch["next", "cost"].reshape(-1, len(constraints.measured)).mean(0).tolist()
+        with torch.no_grad():  # symmetry after the step, on a part of the batch
+            cost.append(float(policy_costs["symmetry"](actor, flat[:4096])))
         reward = batch["next", "reward"].mean().item()
         err = batch["next", "signals", "tracking_error"].mean().item()
         print(
             f"{it:>3} {reward:>8.2f} {err:>9.3f} {info['accepted']:>8.0f} "
-            + " ".join(f"{c:>8.3f}" for c in cost.tolist())
+            + " ".join(f"{c:>8.3f}" for c in cost)
         )
     collector.shutdown()
     dt = time.perf_counter() - t0

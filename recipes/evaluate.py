@@ -29,7 +29,7 @@ from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from legged.runs import load_run  # noqa: E402
 from legged.student import RecurrentPolicy  # noqa: E402
-from legged.teacher import make_env  # noqa: E402
+from legged.teacher import make_constraints, make_env  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError  # noqa: E402
 from torchrl_cmdp.runs import MetricsLog, OneLineArgumentParser, RunFolder  # noqa: E402
 
@@ -74,17 +74,15 @@ def main(argv: list[str] | None = None) -> Path:
         raise SystemExit(f"error: {args.run_dir} is not a run folder (no config.json)")
     torch.set_num_threads(1)
     kind, tcfg, actor, rcfg, reached = load_run(args.run_dir)
-    base_cfg = make_env(tcfg, 1, 0).base_env.config
+    one_env = make_env(tcfg, 1, 0).base_env
+    base_cfg = one_env.config
     seed = tcfg.seed + 1000 if args.seed is None else args.seed
-    symmetry = None
-    extra = ()
-    if kind == "teacher" and tcfg.symmetry:
-        core = make_env(tcfg, 1, 0).base_env.core
-        symmetry = envs.symmetry_constraint(core, limit=tcfg.symmetry_limit())
-    if kind == "student":
-        extra = (InitTracker(), actor.make_tensordict_primer())
+    # the run's constraints; a student (recurrent) is not measured on the policy constraints
+    constraints = make_constraints(tcfg) if kind == "teacher" else make_constraints(tcfg).measured
+    policy_costs = envs.paper_policy_costs(one_env.core, constraints)
+    extra = (InitTracker(), actor.make_tensordict_primer()) if kind == "student" else ()
     result = evaluate_policy(actor, base_cfg, num_envs=args.num_envs, seconds=args.seconds, seed=seed,
-                             limits=tcfg.env_limits(), symmetry=symmetry, env_transforms=extra,
+                             constraints=constraints, policy_costs=policy_costs, env_transforms=extra,
                              terrain_curriculum_state=reached)  # fmt: skip
     out = RunFolder(args.run_dir / "evaluation")
     out.name = args.run_dir.name
@@ -92,7 +90,6 @@ def main(argv: list[str] | None = None) -> Path:
     (out.path / "eval.json").write_text(
         json.dumps({"kind": kind, "seed": seed, **result}, indent=2)
     )
-    constraints = envs.paper_constraints(tcfg.robot, **tcfg.env_limits())
     import dataclasses
 
     report_cfg = dataclasses.replace(tcfg, seed=getattr(rcfg, "seed", tcfg.seed), eval_envs=args.num_envs,
@@ -111,7 +108,6 @@ def main(argv: list[str] | None = None) -> Path:
     report = write_report(out, report_cfg, constraints, result,
                           MetricsLog(args.run_dir / "metrics.csv", torchrl_loggers=False),
                           actor=video_actor, env_config=base_cfg, title=f"{kind.capitalize()} evaluation",
-                          symmetry_limit=symmetry.limit if symmetry is not None else None,
                           command_response=probes, probe_seconds=(args.probe_seconds, settle))  # fmt: skip
     print("\n".join(command_response_table(probes)))
     print(f"{kind} {args.run_dir}: tracking error {result['tracking_error']:.4f}; report {report}")

@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> Path:
     env = make_env(cfg, cfg.num_envs, cfg.seed, constraints)
     base, core = env.base_env, env.base_env.core
     actor, value, cost_value = make_agent(cfg, core, constraints)
-    loss, updater, symmetry = make_optimiser(cfg, actor, value, cost_value, core, constraints)
+    loss, updater, policy_costs = make_optimiser(cfg, actor, value, cost_value, core, constraints)
     reward_only = cfg.algorithm in ("trpo", "ppo")
     critic_loss = ValueAndCostCriticLoss(value, None if reward_only else cost_value)
     critic_params = list(value.parameters()) + (
@@ -178,8 +178,8 @@ def main(argv: list[str] | None = None) -> Path:
         # on a curriculum: the terrain its caps have reached, not a fresh curriculum's flat tiles
         reached = base.core.curriculum.state_dict() if base.core.curriculum is not None else None
         return evaluate_policy(actor, base.config, num_envs=num_envs, seconds=cfg.eval_seconds,
-                               seed=cfg.seed + 1000, limits=cfg.env_limits(), symmetry=symmetry,
-                               terrain_curriculum_state=reached)  # fmt: skip
+                               seed=cfg.seed + 1000, constraints=constraints,
+                               policy_costs=policy_costs, terrain_curriculum_state=reached)  # fmt: skip
 
     # an update that leaves NaN/inf behind is undone (the batch is dropped) and counted
     guard = NonFiniteGuard(
@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> Path:
         steps += frames
         elapsed += t2 - t0
         nxt = batch["next"]
-        cost = nxt["cost"].reshape(-1, len(constraints)).mean(0)
+        cost = nxt["cost"].reshape(-1, len(constraints.measured)).mean(0)
         row = {
             "iteration": it,
             "env_steps": steps,
@@ -254,7 +254,7 @@ def main(argv: list[str] | None = None) -> Path:
                 f"reward/{k}": float(nxt["reward_terms", k].mean())
                 for k in ("tracking", "torque", "smoothness")
             },
-            **{f"cost/{n}": c for n, c in zip(constraints.names, cost.tolist())},
+            **{f"cost/{n}": c for n, c in zip(constraints.measured.names, cost.tolist())},
             "action_std": float(batch["scale"].mean()),
             **({"max_kl": updater.max_kl} if hasattr(updater, "max_kl") else {}),
             "critic_loss": critic_total,
@@ -276,9 +276,9 @@ def main(argv: list[str] | None = None) -> Path:
                         for a, v in zip(core.command_focus.AXES, core.command_focus.lag)})  # fmt: skip
             row["k_tracking"] = core.k_tracking
         t3 = time.perf_counter()
-        if symmetry is not None:
-            with torch.no_grad():
-                row["cost/symmetry"] = float(symmetry.cost(actor, batch.reshape(-1)[:4096]))
+        with torch.no_grad():  # the policy constraints' costs (symmetry) on this batch
+            for name, g in policy_costs.items():
+                row[f"cost/{name}"] = float(g(actor, batch.reshape(-1)[:4096]))
         if elapsed >= next_eval:
             # The learning curve's deterministic evaluations count against the time budget.
             t4 = time.perf_counter()
@@ -294,11 +294,8 @@ def main(argv: list[str] | None = None) -> Path:
         parts = "/".join(f"{row[f'tracking_error/{k}']:.3f}" for k in ("vx", "vy", "wz"))
         bar.set_postfix(sps=f"{row['steps_per_s']:.0f}", R=f"{row['reward']:.2f}",
                         err=f"{row['tracking_error']:.3f}")  # fmt: skip
-        extra = {"symmetry": row["cost/symmetry"]} if "cost/symmetry" in row else {}
-        tqdm.write(
-            f"{it:>5} err vx/vy/wz {parts}  "
-            + constraint_line(constraints, cost.tolist(), extra=extra)
-        )
+        tqdm.write(f"{it:>5} err vx/vy/wz {parts}  "
+                   + constraint_line(constraints, [row[f"cost/{n}"] for n in constraints.names]))  # fmt: skip
         if it % cfg.checkpoint_every == 0:
             checkpoint()
     bar.close()
@@ -322,7 +319,6 @@ def main(argv: list[str] | None = None) -> Path:
         metrics,
         actor=actor if cfg.video else None,
         env_config=base.config,
-        symmetry_limit=symmetry.limit if symmetry is not None else None,
         video_seconds=cfg.video_seconds,
         command_response=probes,
         probe_seconds=(cfg.probe_seconds, cfg.probe_settle_s),

@@ -43,7 +43,7 @@ from legged.student import (  # noqa: E402
     make_student,
     student_env,
 )
-from legged.teacher import make_env, rng_state, set_rng_state  # noqa: E402
+from legged.teacher import make_constraints, make_env, rng_state, set_rng_state  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.runs import (  # noqa: E402
     Budget,
@@ -99,7 +99,9 @@ def main(argv: list[str] | None = None) -> Path:
     env = student_env(tcfg, student, cfg.num_envs, cfg.seed)
     base = env.base_env
     opt = torch.optim.Adam(student.parameters(), lr=cfg.lr)
-    constraints = envs.paper_constraints(tcfg.robot, **tcfg.env_limits())
+    # the teacher run's constraints; the (recurrent) student is measured on the env's ten
+    teacher_constraints = make_constraints(tcfg)
+    constraints = teacher_constraints.measured
     metrics = MetricsLog(run.path / "metrics.csv")
     it, steps, elapsed = 0, 0, 0.0
     td = env.reset()
@@ -185,12 +187,10 @@ def main(argv: list[str] | None = None) -> Path:
     torch.set_num_threads(1)
     extra = lambda: [InitTracker(), student.make_tensordict_primer()]  # noqa: E731
     final = evaluate_policy(student, base.config, num_envs=cfg.eval_envs, seconds=cfg.eval_seconds,
-                            seed=tcfg.seed + 1000, limits=tcfg.env_limits(), env_transforms=extra())  # fmt: skip
-    symmetry = (
-        envs.symmetry_constraint(base.core, limit=tcfg.symmetry_limit()) if tcfg.symmetry else None
-    )
+                            seed=tcfg.seed + 1000, constraints=constraints, env_transforms=extra())  # fmt: skip
     teacher_eval = evaluate_policy(teacher, base.config, num_envs=cfg.eval_envs, seconds=cfg.eval_seconds,
-                                   seed=tcfg.seed + 1000, limits=tcfg.env_limits(), symmetry=symmetry)  # fmt: skip
+                                   seed=tcfg.seed + 1000, constraints=teacher_constraints,
+                                   policy_costs=envs.paper_policy_costs(base.core, teacher_constraints))  # fmt: skip
     final["teacher/tracking_error"] = teacher_eval["tracking_error"]
     final["tracking_error_ratio"] = final["tracking_error"] / max(
         teacher_eval["tracking_error"], 1e-9

@@ -162,7 +162,7 @@ def test_from_dict_edge_cases_and_messages():
     with pytest.raises(
         ValueError,
         match=r"constraint 0 field 'kind' must be one of \['average', "
-        r"'probabilistic'\], got None",
+        r"'policy', 'probabilistic'\], got None",
     ):
         ConstraintSet.from_dict({"constraints": [{"name": "p", "limit": 0.1}]})
     with pytest.raises(

@@ -87,8 +87,8 @@ def test_cost_transform_takes_the_runs_constraint_set_and_refuses_a_foreign_one(
     base = envs.LeggedLocomotion(envs.LocomotionConfig(num_envs=2))
     cs = envs.paper_constraints("go1", contact_velocity=0.1)
     t = envs.paper_cost_transform(base, cs)
-    assert t.constraints is cs
+    assert t.constraints == cs.measured and t.constraints["contact_velocity"].limit == 0.1
     with pytest.raises(ValueError, match="not both"):
         envs.paper_cost_transform(base, cs, contact_velocity=0.2)
     with pytest.raises(ValueError, match="env-measured"):
-        envs.paper_cost_transform(base, envs.paper_constraints("go1", include_symmetry=True))
+        envs.paper_cost_transform(base, cs[:9])  # a set without foot_height

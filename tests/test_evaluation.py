@@ -55,11 +55,11 @@ def test_standing_policy_scores_the_command_distribution_and_satisfies_static_co
 
 def test_constraint_line_and_plots(tmp_path):
     cs = envs.paper_constraints("go1")
-    line = constraint_line(cs, [0.0] * 8 + [-0.1, 0.2])  # fc −0.1 ≤ −0.05 ✓, fh 0.2 > 0.09 ✗
-    assert line.count("✓") == 9 and line.endswith("fh 0.200✗")
+    line = constraint_line(cs, [0.0] * 8 + [-0.1, 0.2, 0.15])  # fc −0.1 ≤ −0.05 ✓, fh 0.2 > 0.09 ✗
+    assert line.count("✓") == 9 and line.endswith("fh 0.200✗  sym 0.150✗")
     rows = [{"wall_s": 60.0 * i, "reward": -i, "tracking_error": 0.7 - 0.1 * i,
              **{f"cost/{n}": 0.01 * i for n in cs.names}} for i in range(4)]  # fmt: skip
-    paths = plot_run(rows, cs, tmp_path, symmetry_limit=0.1)
+    paths = plot_run(rows, cs, tmp_path)
     assert [p.name for p in paths] == ["learning_curves.png", "constraints.png", "reward_terms.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
 

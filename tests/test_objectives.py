@@ -4,14 +4,19 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_cmdp import AverageConstraint, ConstraintSet, ProbabilisticConstraint
+from torchrl_cmdp import (
+    AverageConstraint,
+    ConstraintSet,
+    PolicyConstraint,
+    ProbabilisticConstraint,
+    SymmetryCost,
+)
 from torchrl_cmdp.modules import MultiHeadCostValue, make_gaussian_actor
 from torchrl_cmdp.objectives import (
     CPOLoss,
     IPOLoss,
     P3OLoss,
     PPOLagLoss,
-    SymmetryConstraint,
     ValueAndCostCriticLoss,
     extended_log,
 )
@@ -248,7 +253,7 @@ def test_cpo_surrogates_have_gradients(actor):
     )
 
 
-def test_symmetry_constraint_is_zero_for_a_symmetric_policy_and_differentiable():
+def test_symmetry_cost_is_zero_for_a_symmetric_policy_and_differentiable():
     torch.manual_seed(0)
     actor = make_gaussian_actor(["observation"], 2, 2, num_cells=[], init_std=0.3)
 
@@ -256,31 +261,56 @@ def test_symmetry_constraint_is_zero_for_a_symmetric_policy_and_differentiable()
         td["observation"] = -td["observation"]
         return td
 
-    sym = SymmetryConstraint(mirror_state, lambda a: -a, limit=0.1)
+    sym = SymmetryCost(mirror_state, lambda a: -a)
     td = TensorDict({"observation": torch.randn(32, 2)}, [32])
     lin = actor.module[0].module.module.mean[0]
     with torch.no_grad():
         lin.bias.zero_()  # μ(s) = Ws is odd: μ(s) = −μ(−s) -> symmetric under (Ψ_s, Ψ_a) = (−s, −a)
-    assert sym.cost(actor, td).item() < 1e-6
+    assert sym(actor, td).item() < 1e-6
     with torch.no_grad():
         lin.bias.fill_(0.25)  # now ‖μ(s) − Ψ_a(μ(Ψ_s s))‖₁ = ‖2b‖₁ = 1.0
-    c = sym.cost(actor, td)
+    c = sym(actor, td)
     torch.testing.assert_close(c, torch.tensor(1.0))
     c.backward()
     assert lin.bias.grad.abs().sum() > 0
-    # inside IPO it is an extra barrier, reported separately
+    # inside IPO a policy constraint is an extra barrier, reported separately
     with torch.no_grad():
         td = actor(td)
     td["advantage"] = torch.randn(32, 1)
-    loss = IPOLoss(actor, ConstraintSet([], allow_empty=True), gamma=GAMMA, symmetry=sym)
+    cs = ConstraintSet([PolicyConstraint("symmetry", 0.1, unit="rad")])
+    loss = IPOLoss(actor, cs, gamma=GAMMA, policy_costs={"symmetry": sym})
+    assert loss.num_constraints == 0 and loss.num_barriers == 1
     loss.begin_update(td)
     out = loss(td)
-    torch.testing.assert_close(out["symmetry_threshold"], torch.tensor(1.0 + 0.02 * 0.1))
-    # fixed thresholds (adaptive=False) hold for the symmetry barrier too: D, not the cost
-    fixed = IPOLoss(actor, ConstraintSet([], allow_empty=True), gamma=GAMMA, symmetry=sym,
-                    adaptive=False)  # fmt: skip
+    torch.testing.assert_close(out["policy_threshold"], torch.tensor([1.0 + 0.02 * 0.1]))
+    torch.testing.assert_close(out["policy_cost"], torch.tensor([1.0]))
+    # the barrier is log(D^i − g)/t on top of the (empty) return-based part
+    expected = torch.log(torch.tensor(0.002)) / 100.0
+    torch.testing.assert_close(out["barrier"], expected)
+    torch.testing.assert_close(loss.feasibility(td, out), torch.tensor([0.002]))
+    # fixed thresholds (adaptive=False) hold for the policy barrier too: D, not the cost
+    fixed = IPOLoss(actor, cs, gamma=GAMMA, policy_costs={"symmetry": sym}, adaptive=False)
     fixed.begin_update(td)
-    torch.testing.assert_close(fixed(td)["symmetry_threshold"], torch.tensor(0.1))
+    torch.testing.assert_close(fixed(td)["policy_threshold"], torch.tensor([0.1]))
+
+
+def test_policy_constraints_need_their_costs_and_an_ipo_loss():
+    actor = make_gaussian_actor(["observation"], 2, 2, num_cells=[8])
+    cs = ConstraintSet([AverageConstraint("c", 0.5), PolicyConstraint("symmetry", 0.1)])
+    with pytest.raises(
+        ValueError, match=r"one cost per policy constraint \['symmetry'\].*missing \['symmetry'\]"
+    ):
+        IPOLoss(actor, cs)
+    with pytest.raises(ValueError, match=r"unknown \['gait'\]"):
+        IPOLoss(actor, cs, policy_costs={"symmetry": lambda a, td: 0, "gait": lambda a, td: 0})
+    with pytest.raises(
+        ValueError, match=r"CPOLoss: policy constraints \['symmetry'\] are not supported"
+    ):
+        CPOLoss(actor, cs)
+    assert CPOLoss(actor, cs.measured).num_constraints == 1
+    with pytest.raises(ValueError, match="PolicyConstraint 'symmetry': field 'limit' must be > 0"):
+        PolicyConstraint("symmetry", 0.0)
+    assert ConstraintSet.from_dict(cs.to_dict()) == cs
 
 
 def test_critic_loss_one_step_reduces_both_and_checks_k():

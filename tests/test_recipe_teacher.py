@@ -285,7 +285,7 @@ def _corrupting_optimiser(monkeypatch, corrupt_calls):
     real, seen = ipo_teacher.make_optimiser, []
 
     def patched(cfg, actor, *rest):
-        loss, updater, symmetry = real(cfg, actor, *rest)
+        loss, updater, policy_costs = real(cfg, actor, *rest)
         step = updater.step
 
         def corrupted(batch):
@@ -297,7 +297,7 @@ def _corrupting_optimiser(monkeypatch, corrupt_calls):
             return info
 
         updater.step = corrupted
-        return loss, updater, symmetry
+        return loss, updater, policy_costs
 
     monkeypatch.setattr(ipo_teacher, "make_optimiser", patched)
     return ipo_teacher, seen

@@ -27,9 +27,10 @@ def test_cmdp_demo_runs_end_to_end():
     assert out.returncode == 0, out.stderr[-2000:]
     lines = [line for line in out.stdout.splitlines() if line.strip()]
     assert lines[-1].startswith("2 iterations, 256 env steps")
-    # header + limits + one row per iteration with 10 constraint columns
+    # header + limits + one row per iteration with 11 constraint columns (10 measured + symmetry)
     rows = [line.split() for line in lines if line.split()[0] in ("0", "1")]
-    assert len(rows) == 2 and all(len(r) == 4 + 10 for r in rows)
+    assert len(rows) == 2 and all(len(r) == 4 + 11 for r in rows)
+    assert all(0 <= float(r[-1]) < 10 for r in rows)  # the symmetry cost, rad
 
 
 def test_every_recipe_help_lists_its_flags():

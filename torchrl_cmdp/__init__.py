@@ -4,9 +4,11 @@ from torchrl_cmdp.constraints import (
     AverageConstraint,
     Constraint,
     ConstraintSet,
+    PolicyConstraint,
     ProbabilisticConstraint,
     discounted_limit,
 )
+from torchrl_cmdp.policy_costs import SymmetryCost
 
 __version__ = "0.1.0"
 
@@ -14,6 +16,8 @@ __all__ = [
     "AverageConstraint",
     "Constraint",
     "ConstraintSet",
+    "PolicyConstraint",
     "ProbabilisticConstraint",
+    "SymmetryCost",
     "discounted_limit",
 ]

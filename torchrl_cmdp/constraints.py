@@ -11,8 +11,13 @@ The paper (Kim et al.) uses two kinds of constraint:
 Both enter the optimiser as discounted constraints ``J_C(π) ≤ d`` with ``d = D / (1 - γ)``;
 :meth:`ConstraintSet.discounted_limits` is the one place that conversion happens.
 
-The order of a :class:`ConstraintSet` is the order of the cost tensor's last dimension, of the
-cost critic's heads, of the thresholds and of every log and report.
+A third kind, :class:`PolicyConstraint`, bounds a differentiable function of the policy itself
+(the paper's symmetry constraint): it has no per-step cost in the tensordict and no critic head;
+the loss that supports it (:class:`~torchrl_cmdp.objectives.IPOLoss`) is given its cost function.
+
+The order of :attr:`ConstraintSet.measured` — the return-based constraints — is the order of the
+cost tensor's last dimension, of the cost critic's heads and of the thresholds; the whole set's
+order is the order of every log and report.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ __all__ = [
     "Constraint",
     "ProbabilisticConstraint",
     "AverageConstraint",
+    "PolicyConstraint",
     "ConstraintSet",
     "discounted_limit",
 ]
@@ -121,14 +127,49 @@ class AverageConstraint(Constraint):
     unit: str = ""
 
 
+@dataclass(frozen=True)
+class PolicyConstraint(Constraint):
+    """``E_s g_θ(s) ≤ limit`` for a differentiable cost ``g_θ`` of the policy alone.
+
+    No return, no cost signal and no critic head: the loss evaluates ``g_θ`` on the batch's states
+    and bounds it directly (a log barrier in :class:`~torchrl_cmdp.objectives.IPOLoss`, with the
+    adaptive threshold of the per-step limit). The cost function is given to the loss by name
+    (``IPOLoss(..., policy_costs={name: fn})``); e.g. the paper's symmetry constraint with
+    :class:`~torchrl_cmdp.policy_costs.SymmetryCost`.
+
+    Args:
+        name: unique name, used as ``cost/<name>`` in logs.
+        limit: ``D`` in the cost's unit, > 0 (the costs are non-negative distances).
+        unit: the physical unit, for reports.
+
+    Examples:
+        >>> PolicyConstraint("symmetry", 0.1, unit="rad").kind
+        'policy'
+    """
+
+    kind: str = "policy"
+    unit: str = ""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.limit > 0:
+            raise ValueError(
+                f"PolicyConstraint {self.name!r}: field 'limit' must be > 0, got {self.limit}."
+            )
+
+
 _KINDS: dict[str, type[Constraint]] = {
     "probabilistic": ProbabilisticConstraint,
     "average": AverageConstraint,
+    "policy": PolicyConstraint,
 }
 
 
 class ConstraintSet(Sequence[Constraint]):
     """An ordered set of uniquely named constraints.
+
+    Its return-based part (:attr:`measured`) is what the env's costs, the cost critic and the
+    thresholds follow; :attr:`policy` holds the constraints on the policy itself.
 
     Args:
         constraints: the constraints, in the order of the cost tensor's last dimension.
@@ -142,6 +183,9 @@ class ConstraintSet(Sequence[Constraint]):
         tensor([ 2.5000, 20.0000])
         >>> ConstraintSet.from_dict(cs.to_dict()) == cs
         True
+        >>> full = ConstraintSet([*cs, PolicyConstraint("symmetry", 0.1, unit="rad")])
+        >>> full.measured.names, full.policy.names
+        (['jp', 'cv'], ['symmetry'])
     """
 
     def __init__(self, constraints: Iterable[Constraint], *, allow_empty: bool = False) -> None:
@@ -207,6 +251,17 @@ class ConstraintSet(Sequence[Constraint]):
     def limits(self) -> torch.Tensor:
         """The per-step limits ``D`` as a float32 tensor of shape ``[K]``."""
         return torch.tensor([c.limit for c in self._constraints], dtype=torch.float32)
+
+    @property
+    def measured(self) -> ConstraintSet:
+        """The return-based constraints (probabilistic and average: a per-step cost each, in
+        this order the cost tensor, the critic heads and the thresholds)."""
+        return ConstraintSet([c for c in self if c.kind != "policy"], allow_empty=True)
+
+    @property
+    def policy(self) -> ConstraintSet:
+        """The :class:`PolicyConstraint` s (bounded by the loss directly)."""
+        return ConstraintSet([c for c in self if c.kind == "policy"], allow_empty=True)
 
     def discounted_limits(self, gamma: float) -> torch.Tensor:
         """The discounted limits ``d = D / (1 - γ)``, shape ``[K]``."""

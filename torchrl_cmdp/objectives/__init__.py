@@ -5,7 +5,6 @@ from torchrl_cmdp.objectives.common import ConstrainedPolicyLoss, gaussian_kl
 from torchrl_cmdp.objectives.critic import ValueAndCostCriticLoss
 from torchrl_cmdp.objectives.gae import MultiCostGAE
 from torchrl_cmdp.objectives.ipo import IPOLoss, extended_log
-from torchrl_cmdp.objectives.symmetry import SymmetryConstraint
 
 __all__ = [
     "CPOLoss",
@@ -14,7 +13,6 @@ __all__ = [
     "MultiCostGAE",
     "P3OLoss",
     "PPOLagLoss",
-    "SymmetryConstraint",
     "ValueAndCostCriticLoss",
     "extended_log",
     "gaussian_kl",

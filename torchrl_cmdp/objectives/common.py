@@ -42,7 +42,9 @@ class ConstrainedPolicyLoss(LossModule):
 
     Args:
         actor_network: a probabilistic actor (``get_dist``) writing ``loc``/``scale``.
-        constraints: the constraint set (K = 0 allowed: reward-only).
+        constraints: the constraint set (K = 0 allowed: reward-only). K is the number of its
+            return-based constraints (:attr:`~torchrl_cmdp.ConstraintSet.measured`); policy
+            constraints are refused unless the loss supports them (IPO).
         gamma: the discount γ used for ``d = D/(1 − γ)`` and ``J = E[c]/(1 − γ)``.
         normalize_advantage: standardise the reward advantage over the batch (paper: yes).
         critic_network: value network for the reward GAE (optional).
@@ -87,6 +89,8 @@ class ConstrainedPolicyLoss(LossModule):
 
     #: key under which begin_update stores J_k per sample
     _J_KEY = "_cmdp_cost_return"
+    #: whether the loss bounds :class:`~torchrl_cmdp.PolicyConstraint` s (given their costs)
+    supports_policy_constraints = False
 
     def __init__(
         self,
@@ -109,7 +113,16 @@ class ConstrainedPolicyLoss(LossModule):
         self.actor_network = actor_network
         self.critic_network = critic_network
         self.cost_critic_network = cost_critic_network
-        self.constraints = constraints
+        if constraints.policy and not self.supports_policy_constraints:
+            raise ValueError(
+                f"{type(self).__name__}: policy constraints {constraints.policy.names} are not "
+                "supported (IPOLoss bounds them); pass constraints.measured."
+            )
+        #: the return-based constraints (K: costs, critic heads, thresholds)
+        self.constraints = constraints.measured
+        #: the constraints on the policy itself (losses with ``supports_policy_constraints``)
+        self.policy_constraints = constraints.policy
+        constraints = self.constraints
         self.gamma = float(gamma)
         self.register_buffer("discounted_limits", constraints.discounted_limits(gamma))
         if cost_critic_network is not None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -10,7 +10,6 @@ from torch import Tensor
 
 from torchrl_cmdp.constraints import ConstraintSet
 from torchrl_cmdp.objectives.common import ConstrainedPolicyLoss
-from torchrl_cmdp.objectives.symmetry import SymmetryConstraint
 from torchrl_cmdp.thresholds import AdaptiveThreshold, adaptive_threshold
 
 __all__ = ["IPOLoss", "extended_log"]
@@ -59,13 +58,19 @@ class IPOLoss(ConstrainedPolicyLoss):
         clip_epsilon: ``None`` for the TRPO form, a float for the PPO-clip form.
         entropy_coef: entropy bonus coefficient.
         barrier_eps: ε of the extended log.
-        symmetry: optional :class:`~torchrl_cmdp.objectives.SymmetryConstraint` (extra barrier).
+        policy_costs: ``{name: cost}`` for each :class:`~torchrl_cmdp.PolicyConstraint` of
+            ``constraints``, a cost being ``(actor, tensordict) ↦ scalar`` differentiable in θ
+            (e.g. :class:`~torchrl_cmdp.SymmetryCost`). Each adds the barrier
+            ``log(D^i − g(θ)) / t̄`` (``t̄`` the mean of ``barrier_t``, per-step units) with the
+            adaptive threshold ``D^i = max(D, g(θ_i) + α|D|)`` fixed at :meth:`begin_update`.
         critic_network / cost_critic_network / normalize_advantage: see
             :class:`~torchrl_cmdp.objectives.ConstrainedPolicyLoss`.
 
     Returns (``forward``): a TensorDict with ``loss_objective`` (and ``loss_entropy``), and detached
     diagnostics ``surrogate_reward``, ``surrogate_cost`` [K], ``cost_return`` [K], ``threshold`` [K],
-    ``barrier_arg`` [K], ``barrier``, ``barrier_violated``, ``kl``, ``entropy``, ``clip_fraction``.
+    ``barrier_arg`` [K], ``barrier``, ``barrier_violated``, ``kl``, ``entropy``, ``clip_fraction``,
+    and with policy constraints ``policy_cost`` [P], ``policy_threshold`` [P], ``policy_barrier_arg``
+    [P] (in :attr:`policy_constraints` order).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -94,7 +99,7 @@ class IPOLoss(ConstrainedPolicyLoss):
         clip_epsilon: float | None = None,
         entropy_coef: float = 0.0,
         barrier_eps: float = 1e-3,
-        symmetry: SymmetryConstraint | None = None,
+        policy_costs: Mapping[str, Callable[..., Tensor]] | None = None,
         **kwargs,
     ) -> None:
         super().__init__(actor_network, constraints, gamma=gamma, **kwargs)
@@ -114,28 +119,50 @@ class IPOLoss(ConstrainedPolicyLoss):
         self.clip_epsilon = clip_epsilon
         self.entropy_coef = float(entropy_coef)
         self.barrier_eps = float(barrier_eps)
-        self.symmetry = symmetry
-        # The symmetry barrier uses the mean t (t is a scalar in the paper).
-        self.symmetry_t = float(torch.as_tensor(barrier_t, dtype=torch.float32).flatten().mean())
+        names = self.policy_constraints.names
+        costs = dict(policy_costs or {})
+        if set(costs) != set(names):
+            raise ValueError(
+                f"IPOLoss: 'policy_costs' must give one cost per policy constraint {names}, got "
+                f"{sorted(costs)} (missing {sorted(set(names) - set(costs))}, unknown "
+                f"{sorted(set(costs) - set(names))})."
+            )
+        self.policy_costs = [costs[n] for n in names]
+        # The policy barriers use the mean t (t is a scalar in the paper).
+        self.policy_t = float(torch.as_tensor(barrier_t, dtype=torch.float32).flatten().mean())
         self.alpha = float(alpha)
 
-    def symmetry_threshold(self, cost: Tensor) -> Tensor:
-        """The symmetry constraint's threshold at its current cost (the same adaptive rule, and
-        the same ``adaptive`` switch, as the return-based constraints)."""
-        th = self.threshold  # its alpha and switch, not copies of them
-        return adaptive_threshold(self.symmetry.limit, cost, th.alpha, enabled=th.enabled)
+    supports_policy_constraints = True
 
-    _SYM_KEY = "_cmdp_symmetry_threshold"
+    @property
+    def num_barriers(self) -> int:
+        """Barrier terms: one per return-based and one per policy constraint."""
+        return self.num_constraints + len(self.policy_costs)
+
+    def policy_cost_values(self, tensordict: TensorDictBase) -> Tensor:
+        """``g_j(θ)`` of each policy constraint on ``tensordict``'s states, shape ``[P]``."""
+        values = [g(self.actor_network, tensordict).reshape(()) for g in self.policy_costs]
+        return torch.stack(values) if values else self.discounted_limits.new_zeros(0)
+
+    def policy_thresholds(self, cost: Tensor) -> Tensor:
+        """The policy constraints' thresholds at their current costs ``[P]`` (the same adaptive
+        rule, and the same ``adaptive`` switch, as the return-based constraints)."""
+        th = self.threshold  # its alpha and switch, not copies of them
+        # one by one with the limits as Python numbers: the margin α|D| in double precision
+        return torch.stack([
+            adaptive_threshold(c.limit, cost[j], th.alpha, enabled=th.enabled)
+            for j, c in enumerate(self.policy_constraints)
+        ]) if len(cost) else cost.clone()  # fmt: skip
+
+    _POLICY_KEY = "_cmdp_policy_threshold"
 
     def begin_update(self, tensordict: TensorDictBase) -> TensorDictBase:
         super().begin_update(tensordict)
-        if self.symmetry is not None:
+        if self.policy_costs:
             with torch.no_grad():
-                c = self.symmetry.cost(self.actor_network, tensordict)
-            tensordict.set(
-                self._SYM_KEY,
-                self.symmetry_threshold(c).expand(tensordict.batch_size).clone(),
-            )
+                c = self.policy_cost_values(tensordict)
+            thr = self.policy_thresholds(c)
+            tensordict.set(self._POLICY_KEY, thr.expand(*tensordict.batch_size, len(thr)).clone())
         return tensordict
 
     def thresholds(self, tensordict: TensorDictBase) -> Tensor:
@@ -163,18 +190,18 @@ class IPOLoss(ConstrainedPolicyLoss):
         barrier = (extended_log(arg, self.barrier_eps) / self.barrier_t).sum()
         violated = (arg <= self.barrier_eps).sum()
 
-        sym = {}
-        if self.symmetry is not None:
-            s = self.symmetry.cost(self.actor_network, tensordict)
-            s_thr = tensordict.get(self._SYM_KEY, None)
-            s_thr = self.symmetry_threshold(s) if s_thr is None else s_thr.reshape(-1)[0]
-            s_arg = s_thr - s
-            barrier = barrier + extended_log(s_arg, self.barrier_eps) / self.symmetry_t
-            violated = violated + (s_arg <= self.barrier_eps).long()
-            sym = {
-                "symmetry_cost": s.detach(),
-                "symmetry_threshold": s_thr.detach(),
-                "symmetry_barrier_arg": s_arg.detach(),
+        policy = {}
+        if self.policy_costs:
+            g = self.policy_cost_values(tensordict)
+            g_thr = tensordict.get(self._POLICY_KEY, None)
+            g_thr = self.policy_thresholds(g) if g_thr is None else g_thr.reshape(-1, len(g))[0]
+            g_arg = g_thr - g
+            barrier = barrier + (extended_log(g_arg, self.barrier_eps) / self.policy_t).sum()
+            violated = violated + (g_arg <= self.barrier_eps).sum()
+            policy = {
+                "policy_cost": g.detach(),
+                "policy_threshold": g_thr.detach(),
+                "policy_barrier_arg": g_arg.detach(),
             }
 
         entropy = dist.entropy().mean() if hasattr(dist, "entropy") else None
@@ -190,7 +217,7 @@ class IPOLoss(ConstrainedPolicyLoss):
             "barrier_violated": violated.detach(),
             "kl": self.kl(tensordict, dist).detach(),
             "clip_fraction": clip_fraction,
-            **sym,
+            **policy,
         }
         if entropy is not None:
             out["entropy"] = entropy.detach()
@@ -202,6 +229,6 @@ class IPOLoss(ConstrainedPolicyLoss):
     def feasibility(self, tensordict: TensorDictBase, out: TensorDict) -> Tensor:
         """Barrier arguments (every one must stay > 0 in the line search)."""
         args = out["barrier_arg"]
-        if "symmetry_barrier_arg" in out.keys():
-            args = torch.cat([args, out["symmetry_barrier_arg"].reshape(1)])
+        if "policy_barrier_arg" in out.keys():
+            args = torch.cat([args, out["policy_barrier_arg"].reshape(-1)])
         return args

@@ -41,11 +41,10 @@ class PolicyLoss(Protocol):
 class BarrierLoss(PolicyLoss, Protocol):
     """A loss with log-barrier terms (IPO): a step is feasible while every argument is > 0."""
 
-    num_constraints: int
-    symmetry: object | None
+    num_barriers: int
 
     def feasibility(self, tensordict: TensorDictBase, out: TensorDictBase) -> Tensor:
-        """The barrier arguments ``[K (+1)]`` at the current policy."""
+        """The barrier arguments ``[num_barriers]`` at the current policy."""
 
 
 @runtime_checkable

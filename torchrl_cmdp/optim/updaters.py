@@ -98,7 +98,7 @@ class _TrustRegionBase:
         """What the line search judges a candidate by, from the loss module's output ``out``."""
         loss = self.loss_module
         info = {"objective": _objective(out), "kl": out["kl"]}
-        if isinstance(loss, BarrierLoss) and loss.num_constraints + (loss.symmetry is not None) > 0:
+        if isinstance(loss, BarrierLoss) and loss.num_barriers > 0:
             info["barrier_args"] = loss.feasibility(td, out)
         if "surrogate_cost" in out.keys() and isinstance(loss, ConstrainedSurrogateLoss):
             info["constraint_values"] = out["surrogate_cost"] - loss.discounted_limits
