@@ -234,7 +234,7 @@ def make_quadruped_env(seed: int):
 def make_legged_env(num_envs: int, seed: int):
     env = LeggedLocomotion(LocomotionConfig(num_envs=num_envs, seed=seed))
     env = TransformedEnv(env, paper_cost_transform(env))
-    constraints = paper_constraints(env.base_env.config.robot)
+    constraints = paper_constraints(env.base_env.config.robot).measured  # the 10 with a cost
     assert len(constraints) == K and list(constraints.names) == list(
         env.transform.constraints.names
     )

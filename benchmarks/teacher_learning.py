@@ -63,12 +63,12 @@ def main() -> None:
             entry = {"run": name, "seed": seed, "eval": "final" if i == len(evals) - 1 else "periodic",
                      "wall_min": minutes, "env_steps_M": steps[i] / 1e6,
                      "tracking_error": r["eval/tracking_error"]}  # fmt: skip
-            for c in constraints:
+            for c in constraints.measured:
                 entry[c.name] = r.get(f"eval/cost/{c.name}")
-            entry["symmetry"] = r.get("eval/cost/symmetry")
+            entry["symmetry"] = r.get("eval/cost/symmetry")  # (not measured by the oldest runs)
             entry["all_satisfied"] = all(
-                entry[c.name] is not None and entry[c.name] <= c.limit for c in constraints
-            ) and (entry["symmetry"] is None or entry["symmetry"] <= 0.1)
+                entry[c.name] is not None and entry[c.name] <= c.limit for c in constraints.measured
+            ) and (entry["symmetry"] is None or entry["symmetry"] <= constraints["symmetry"].limit)
             out.append(entry)
         axes[0].plot([m for m, _ in evals], [r["eval/tracking_error"] for _, r in evals], **style,
                      label=f"{name} (seed {seed}, {last['env_steps'] / last['wall_s']:.0f} steps/s)")  # fmt: skip

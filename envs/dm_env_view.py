@@ -35,7 +35,7 @@ class LocomotionDMEnv(dm_env.Environment):
 
     def __init__(self, config: LocomotionConfig) -> None:
         self.core = LocomotionCore(replace(config, num_envs=1))
-        self.constraints = paper_constraints(config.robot)
+        self.constraints = paper_constraints(config.robot).measured  # the 10 with a cost
         self._costs = CostTransform(self.constraints, paper_cost_terms(self.core))
         self._reset_next = True
         self._zero_costs = np.zeros(len(self.constraints), np.float32)

@@ -92,8 +92,7 @@ def test_teacher_cli_values_are_refused_in_one_line_or_build(data, tmp_path_fact
     if field in _SIZES and max(np.atleast_1d(getattr(cfg, field)), default=0) > 1024:
         return
     actor, value, cost_value = teacher.make_agent(cfg, core)
-    constraints = envs.paper_constraints(cfg.robot, **cfg.limits)
-    teacher.make_optimiser(cfg, actor, value, cost_value, core, constraints)
+    teacher.make_optimiser(cfg, actor, value, cost_value, core, teacher.make_constraints(cfg))
     td = env.reset()
     env.step(actor(td))
 

@@ -8,7 +8,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import DMControlEnv, EnvBase, GymEnv, RewardSum, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_cmdp import AverageConstraint, ConstraintSet, ProbabilisticConstraint
+from torchrl_cmdp import AverageConstraint, ConstraintSet, PolicyConstraint, ProbabilisticConstraint
 from torchrl_cmdp.transforms import (
     SAFETY_VELOCITY_THRESHOLDS,
     CostTransform,
@@ -154,6 +154,15 @@ def test_k_mismatch_and_bad_terms():
         CostTransform(QUAD_CS, [VectorNorm("x"), "not a term", VectorNorm("y")])
     with pytest.raises(ValueError, match="ConstraintSet"):
         CostTransform(["a"], [VectorNorm("x")])
+
+
+def test_policy_constraints_get_no_cost_column():
+    """A set with a PolicyConstraint costs only its measured part: K = 3 columns, as without it."""
+    with_sym = ConstraintSet([*QUAD_CS, PolicyConstraint("symmetry", 0.1, unit="rad")])
+    t = CostTransform(with_sym, quad_terms())
+    assert t.constraints == QUAD_CS
+    with pytest.raises(ValueError, match="missing \\['imu_peak'\\]"):  # a term per measured one
+        CostTransform(with_sym, dict(zip(QUAD_CS.names[:2], quad_terms()[:2])))
 
 
 def test_missing_key_is_reported_when_env_is_built():

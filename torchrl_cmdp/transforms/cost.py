@@ -27,8 +27,10 @@ class CostTransform(Transform):
     ``in_keys=["reward", "cost"]`` yields ``episode_cost`` of shape ``[*batch, K]``.
 
     Args:
-        constraints: the constraint set (its order is the cost tensor's order).
-        terms: one term per constraint, as a sequence in constraint order or a mapping
+        constraints: the constraint set; its return-based part (``constraints.measured``: K
+            constraints, whose order is the cost tensor's order) is costed, its
+            :class:`~torchrl_cmdp.PolicyConstraint` s are the loss's.
+        terms: one term per measured constraint, as a sequence in constraint order or a mapping
             ``{constraint name: term}``.
 
     Keyword Args:
@@ -64,6 +66,7 @@ class CostTransform(Transform):
             raise ValueError(
                 f"CostTransform: 'constraints' must be a ConstraintSet, got {type(constraints).__name__}."
             )
+        constraints = constraints.measured  # policy constraints have no per-step cost
         if isinstance(terms, Mapping):
             missing = [n for n in constraints.names if n not in terms]
             extra = [n for n in terms if n not in constraints.names]
