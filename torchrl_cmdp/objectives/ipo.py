@@ -87,6 +87,8 @@ class IPOLoss(ConstrainedPolicyLoss):
         >>> out["loss_objective"].backward()
     """
 
+    supports_policy_constraints = True
+
     def __init__(
         self,
         actor_network,
@@ -131,8 +133,6 @@ class IPOLoss(ConstrainedPolicyLoss):
         # The policy barriers use the mean t (t is a scalar in the paper).
         self.policy_t = float(torch.as_tensor(barrier_t, dtype=torch.float32).flatten().mean())
         self.alpha = float(alpha)
-
-    supports_policy_constraints = True
 
     @property
     def num_barriers(self) -> int:
