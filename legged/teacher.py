@@ -438,18 +438,19 @@ def make_optimiser(cfg: TeacherConfig, actor, value, cost_value, core, constrain
     policy_costs = envs.paper_policy_costs(core, constraints, cfg.symmetry_samples or None)
     if not algo.startswith("ipo"):
         cs = cs.measured
+    ipo_costs = policy_costs if cs.policy else None  # the IPO losses bound what the set holds
     first_order = dict(lr=cfg.policy_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches)
     trust = dict(max_kl=cfg.max_kl, fvp_subsample=cfg.fvp_subsample, cg_iters=cfg.cg_iters)
     if algo in ("ipo-trpo", "trpo"):
         loss = IPOLoss(
             actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha,
-            policy_costs=policy_costs if algo == "ipo-trpo" else None, **common,
+            policy_costs=ipo_costs, **common,
         )  # fmt: skip
         updater = TrustRegionUpdater(loss, **trust)
     elif algo in ("ipo-ppo", "ppo"):
         loss = IPOLoss(
             actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha,
-            policy_costs=policy_costs if algo == "ipo-ppo" else None,
+            policy_costs=ipo_costs,
             clip_epsilon=cfg.clip_epsilon, **common,
         )  # fmt: skip
         updater = FirstOrderUpdater(loss, **first_order)

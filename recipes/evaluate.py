@@ -78,7 +78,8 @@ def main(argv: list[str] | None = None) -> Path:
     base_cfg = one_env.config
     seed = tcfg.seed + 1000 if args.seed is None else args.seed
     # the run's constraints; a student (recurrent) is not measured on the policy constraints
-    constraints = make_constraints(tcfg) if kind == "teacher" else make_constraints(tcfg).measured
+    constraints = make_constraints(tcfg)
+    constraints = constraints if kind == "teacher" else constraints.measured
     policy_costs = envs.paper_policy_costs(one_env.core, constraints)
     extra = (InitTracker(), actor.make_tensordict_primer()) if kind == "student" else ()
     result = evaluate_policy(actor, base_cfg, num_envs=args.num_envs, seconds=args.seconds, seed=seed,
