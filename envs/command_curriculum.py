@@ -13,8 +13,8 @@ gait when all commands return. :class:`CommandFocus` makes that staging automati
 
   (clipped), summed over envs and policy steps with an exponential forgetting of half-life
   ``halflife_steps`` policy steps; 1 = standing still, 0 = perfect tracking;
-* at each command (re)sample, with probability ``focus · (max_b ℓ_b − min_b ℓ_b)`` the new
-  command is a *single-axis* command on axis a (the others 0), a drawn with probability
+* at each command (re)sample, with probability ``focus · min(1, gain · (max_b ℓ_b − min_b ℓ_b))``
+  the new command is a *single-axis* command on axis a (the others 0), a drawn with probability
   ∝ ``(ℓ_a − min_b ℓ_b)^p``; otherwise the command is drawn as without the curriculum.
 
 The focus engages only when one axis is left behind the others: while every axis lags alike (the
@@ -42,6 +42,9 @@ class CommandFocus:
         halflife_steps: half-life of the lag's sums, in policy steps (of all envs at once), ≥ 1.
         power: p in the axis weights (ℓ_a − min ℓ)^p (larger: the most lagging axis takes more of
             the focus).
+        gain: g in ``focus · min(1, g · (max ℓ − min ℓ))``, > 0: 1 makes the share proportional to
+            the gap, g > 1 reaches the full ``focus`` once the gap is 1/g (a lagging axis then gets
+            single-axis commands only, as in a staged curriculum).
 
     Example:
         >>> import numpy as np
@@ -59,14 +62,18 @@ class CommandFocus:
 
     AXES = ("vx", "vy", "wz")
 
-    def __init__(self, focus: float, halflife_steps: float, power: float = 2.0) -> None:
+    def __init__(
+        self, focus: float, halflife_steps: float, power: float = 2.0, gain: float = 1.0
+    ) -> None:
         if not 0.0 <= focus <= 1.0:
             raise ValueError(f"CommandFocus.focus: must lie in [0, 1], got {focus!r}")
         if not halflife_steps >= 1:
             raise ValueError(f"CommandFocus.halflife_steps: must be ≥ 1, got {halflife_steps!r}")
         if not power > 0:
             raise ValueError(f"CommandFocus.power: must be > 0, got {power!r}")
-        self.focus, self.power = float(focus), float(power)
+        if not gain > 0:
+            raise ValueError(f"CommandFocus.gain: must be > 0, got {gain!r}")
+        self.focus, self.power, self.gain = float(focus), float(power), float(gain)
         self._decay = 0.5 ** (1.0 / halflife_steps)
         # sums of (c − v)² and c² per axis; equal at the start: every axis lags fully
         self.err_sq = np.ones(3)
@@ -82,9 +89,10 @@ class CommandFocus:
 
     @property
     def focus_probability(self) -> float:
-        """``focus · (max ℓ − min ℓ)``: 0 while the axes lag alike, ``focus`` at the extreme."""
+        """``focus · min(1, gain · (max ℓ − min ℓ))``: 0 while the axes lag alike, ``focus`` once
+        the gap reaches 1/gain."""
         lag = self.lag
-        return self.focus * float(lag.max() - lag.min())
+        return self.focus * min(1.0, self.gain * float(lag.max() - lag.min()))
 
     def axis_weights(self) -> np.ndarray:
         """Probability of each axis being the focused one: ``(ℓ − min ℓ)^p`` normalised (uniform

@@ -56,9 +56,12 @@ class LocomotionConfig:
     every component always drawn (the paper's uniform ranges)."""
     command_focus: float = 0.0
     """Command curriculum (``envs.command_curriculum.CommandFocus``): a (re)sampled command is
-    single-axis with probability ``command_focus × (max − min)`` of the axes' lags (the share of
-    the commanded motion not followed), on an axis drawn ∝ (lag − min lag)²; 0: off (the paper's
-    draws)."""
+    single-axis with probability ``command_focus × min(1, command_focus_gain × (max − min))`` of
+    the axes' lags (the share of the commanded motion not followed), on an axis drawn ∝
+    (lag − min lag)²; 0: off (the paper's draws)."""
+    command_focus_gain: float = 1.0
+    """g > 0 in the focus share above: 1 proportional to the lag gap; g > 1 saturates at
+    ``command_focus`` once the gap reaches 1/g."""
     command_focus_halflife_steps: float = 250.0
     """Half-life of the lag's running sums, in policy steps (250 ≈ 10 iterations of 24 steps)."""
     held_commands: tuple[tuple[float, float, float], ...] = ()
@@ -191,6 +194,7 @@ class LocomotionConfig:
                 "must be 3 probabilities in [0, 1]",
             ),
             "command_focus": number(0, 1, open_lo=False),
+            "command_focus_gain": number(0),
             "command_focus_halflife_steps": number(1, open_lo=False),
             "held_commands": (tuple, None, "must be a tuple of (v_x, v_y, ω_z) triples"),
             "gait_frequency": number(0, 10),

@@ -140,7 +140,11 @@ class LocomotionCore:
         # --- dynamic state
         self.rng = np.random.default_rng(config.seed)
         self.command_focus = (
-            CommandFocus(config.command_focus, config.command_focus_halflife_steps)
+            CommandFocus(
+                config.command_focus,
+                config.command_focus_halflife_steps,
+                gain=config.command_focus_gain,
+            )
             if config.command_focus > 0 and not config.held_commands
             else None
         )

@@ -165,6 +165,9 @@ class TeacherConfig:
     """Command curriculum: up to this share of training commands is single-axis on the axes followed
     worse than the best one (``envs.command_curriculum.CommandFocus``); 0: the paper's draws. Not
     in the paper: with its draws no run learned lateral walking ("Why the defaults")."""
+    command_focus_gain: float = 1.0
+    """g > 0: the focused share is ``command_focus · min(1, g · lag gap)``
+    (``LocomotionConfig.command_focus_gain``); 1: proportional to the gap."""
     command_focus_halflife_steps: float = 250.0
     """Half-life of the lag measurement (policy steps)."""
     terrain: str = "flat"
@@ -327,6 +330,7 @@ class TeacherConfig:
             command_wz=as_tuple(self.command_wz),
             command_keep_prob=as_tuple(self.command_keep_prob),
             command_focus=self.command_focus,
+            command_focus_gain=self.command_focus_gain,
             command_focus_halflife_steps=self.command_focus_halflife_steps,
             terrain=self.terrain,
             terrain_curriculum="off" if flat else self.terrain_curriculum,
@@ -345,6 +349,7 @@ TeacherConfig.LEGACY_DEFAULTS = {
     "std_decay_steps": 0,
     "command_focus": 0.0,
     "command_focus_halflife_steps": 250.0,
+    "command_focus_gain": 1.0,
     "k_tracking_end": None,
 }
 

@@ -211,3 +211,32 @@ def test_off_by_default_and_never_in_probes_or_evaluation():
 def test_teacher_config_refuses_bad_curriculum_fields(field, value, match):
     with pytest.raises(ValueError, match=match):
         replace(TeacherConfig(), **{field: value}).validate()
+
+
+@pytest.mark.parametrize(
+    ("lag_vy", "gain", "expected"),
+    [
+        (0.3, 1.0, 0.8 * 0.3),
+        (0.3, 2.0, 0.8 * 0.6),
+        (0.5, 2.0, 0.8),
+        (0.9, 2.0, 0.8),
+        (0.1, 4.0, 0.32),
+    ],
+)
+def test_focus_gain_scales_the_share_up_to_focus(lag_vy, gain, expected):
+    f = CommandFocus(focus=0.8, halflife_steps=10, gain=gain)
+    f.err_sq, f.cmd_sq = np.array([0.0, lag_vy, 0.0]), np.ones(3)  # gap = lag_vy
+    assert f.focus_probability == pytest.approx(expected)  # 0.8·min(1, g·gap) by hand
+
+
+def test_focus_gain_is_validated_in_both_configs():
+    with pytest.raises(ValueError, match="CommandFocus.gain: must be > 0"):
+        CommandFocus(focus=0.5, halflife_steps=10, gain=0.0)
+    with pytest.raises(ValueError, match="command_focus_gain"):
+        envs.LocomotionConfig(command_focus=0.5, command_focus_gain=-1.0).validate()
+    with pytest.raises(ValueError, match="command_focus_gain"):
+        replace(TeacherConfig(), command_focus_gain=0.0).validate()
+    core = envs.LocomotionCore(
+        envs.LocomotionConfig(num_envs=2, command_focus=0.5, command_focus_gain=3.0)
+    )
+    assert core.command_focus.gain == 3.0
