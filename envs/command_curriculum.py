@@ -79,6 +79,18 @@ class CommandFocus:
         self.err_sq = np.ones(3)
         self.cmd_sq = np.ones(3)
 
+    @classmethod
+    def from_config(cls, config) -> CommandFocus | None:
+        """The curriculum a ``LocomotionConfig`` asks for; None when it is off (``command_focus``
+        0) or commands are held (nothing is sampled)."""
+        if config.command_focus <= 0 or config.held_commands:
+            return None
+        return cls(
+            config.command_focus,
+            config.command_focus_halflife_steps,
+            gain=config.command_focus_gain,
+        )
+
     @property
     def lag(self) -> np.ndarray:
         """ℓ = Σ(c − v)² / Σc² per axis (v_x, v_y, ω_z), clipped to [0, 1]; 1 where no command

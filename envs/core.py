@@ -139,15 +139,7 @@ class LocomotionCore:
 
         # --- dynamic state
         self.rng = np.random.default_rng(config.seed)
-        self.command_focus = (
-            CommandFocus(
-                config.command_focus,
-                config.command_focus_halflife_steps,
-                gain=config.command_focus_gain,
-            )
-            if config.command_focus > 0 and not config.held_commands
-            else None
-        )
+        self.command_focus = CommandFocus.from_config(config)
         self.state = np.tile(self._home_state, (N, 1))
         self.sensordata = np.zeros((N, m.nsensordata))
         self.command = np.zeros((N, 3))
