@@ -207,15 +207,20 @@ RATIO, ADV = [0.5, 0.9, 1.1, 1.5], [1.0, -1.0, -1.0, 1.0]
 CADV = [[1.0, -0.2], [1.0, 0.05], [-1.0, 0.2], [-1.0, 0.0]]
 
 
+# Advantages of unequal size (with |A| = 1, ρ·A and ρ/A coincide): min(ρA, clip(ρ)A) =
+# (min(1, 1.6), −0.9, −0.55, min(0.75, 0.6)) → mean 0.0375.
+ADV_UNEVEN = [2.0, -1.0, -0.5, 0.5]
+
+
 def test_clipped_ipo_hand_values_away_from_ratio_one(actor):
-    td = _batch_with_ratios(actor, RATIO, ADV, CADV, [0.05, 0.3])
+    td = _batch_with_ratios(actor, RATIO, ADV_UNEVEN, CADV, [0.05, 0.3])
     loss = IPOLoss(actor, CS, gamma=GAMMA, clip_epsilon=0.2, normalize_advantage=False)
     out = loss(td)
-    assert float(out["surrogate_reward"]) == pytest.approx(-0.075)
+    assert float(out["surrogate_reward"]) == pytest.approx(0.0375)
     # Ĵ = E[c]/(1−γ) + pessimistic term/(1−γ) = (0.5 − 1.5, 3.0 + 0.4125); d_i = (1.0, 5.0)
     torch.testing.assert_close(out["surrogate_cost"], torch.tensor([-1.0, 3.4125]).double())
     torch.testing.assert_close(out["barrier_arg"], torch.tensor([2.0, 1.5875]).double())
-    expected = -(-0.075 + (torch.tensor([2.0, 1.5875]).double().log() / 100).sum())
+    expected = -(0.0375 + (torch.tensor([2.0, 1.5875]).double().log() / 100).sum())
     torch.testing.assert_close(out["loss_objective"], expected)
     assert float(out["clip_fraction"]) == 0.5
 

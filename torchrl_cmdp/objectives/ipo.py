@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
@@ -131,8 +132,7 @@ class IPOLoss(ConstrainedPolicyLoss):
             )
         self.policy_costs = [costs[n] for n in names]
         # The policy barriers use the mean t (t is a scalar in the paper).
-        self.policy_t = float(torch.as_tensor(barrier_t, dtype=torch.float32).flatten().mean())
-        self.alpha = float(alpha)
+        self.policy_t = float(np.mean(barrier_t))
 
     @property
     def num_barriers(self) -> int:
@@ -184,7 +184,7 @@ class IPOLoss(ConstrainedPolicyLoss):
             clip_fraction = ((ratio - 1).abs() > eps).float().mean().detach()
 
         J = self.cost_returns(tensordict)
-        d_i = self.threshold(J) if self.num_constraints else J
+        d_i = self.threshold(J)
         surr_c = J + cost_term / (1.0 - self.gamma)
         arg = d_i - surr_c
         barrier = (extended_log(arg, self.barrier_eps) / self.barrier_t).sum()
