@@ -184,9 +184,7 @@ def test_policy_thresholds_are_frozen_at_begin_update_for_several_constraints(ac
     )
     # without begin_update the thresholds follow the candidate (g1 + α|D|): the frozen ones differ
     fresh = IPOLoss(actor, cs, gamma=0.9, policy_costs=costs)(_batch(actor))
-    torch.testing.assert_close(
-        fresh["policy_threshold"], g1 + 0.02 * torch.tensor(D, dtype=F64)
-    )
+    torch.testing.assert_close(fresh["policy_threshold"], g1 + 0.02 * torch.tensor(D, dtype=F64))
 
 
 # ---------------------------------------------------------------- SymmetryCost
