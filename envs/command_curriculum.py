@@ -12,7 +12,9 @@ gait when all commands return. :class:`CommandFocus` makes that staging automati
   .. math:: \\ell_a = \\frac{\\sum (c_a - v_a)^2}{\\sum c_a^2} \\in [0, 1]
 
   (clipped), summed over envs and policy steps with an exponential forgetting of half-life
-  ``halflife_steps`` policy steps; 1 = standing still, 0 = perfect tracking;
+  ``halflife_steps`` policy steps; 1 = standing still, 0 = perfect tracking (with
+  ``commanded_only`` the sums skip the steps where axis a's command is exactly 0: an exploring
+  policy's drift on an axis nobody commands is not a lag on it);
 * at each command (re)sample, with probability ``focus · min(1, gain · (max_b ℓ_b − min_b ℓ_b))``
   the new command is a *single-axis* command on axis a (the others 0), a drawn with probability
   ∝ ``(ℓ_a − min_b ℓ_b)^p``; otherwise the command is drawn as without the curriculum.
@@ -45,6 +47,10 @@ class CommandFocus:
         gain: g in ``focus · min(1, g · (max ℓ − min ℓ))``, > 0: 1 makes the share proportional to
             the gap, g > 1 reaches the full ``focus`` once the gap is 1/g (a lagging axis then gets
             single-axis commands only, as in a staged curriculum).
+        commanded_only: measure each axis's lag only where that axis is commanded (≠ 0). Without
+            it, single-axis commands on the other axes add the policy's noise on this axis to its
+            error and nothing to its command sum, so a learned axis that is rarely commanded
+            looks as if it lagged.
 
     Example:
         >>> import numpy as np
@@ -63,7 +69,12 @@ class CommandFocus:
     AXES = ("vx", "vy", "wz")
 
     def __init__(
-        self, focus: float, halflife_steps: float, power: float = 2.0, gain: float = 1.0
+        self,
+        focus: float,
+        halflife_steps: float,
+        power: float = 2.0,
+        gain: float = 1.0,
+        commanded_only: bool = False,
     ) -> None:
         if not 0.0 <= focus <= 1.0:
             raise ValueError(f"CommandFocus.focus: must lie in [0, 1], got {focus!r}")
@@ -74,6 +85,7 @@ class CommandFocus:
         if not gain > 0:
             raise ValueError(f"CommandFocus.gain: must be > 0, got {gain!r}")
         self.focus, self.power, self.gain = float(focus), float(power), float(gain)
+        self.commanded_only = bool(commanded_only)
         self._decay = 0.5 ** (1.0 / halflife_steps)
         # sums of (c − v)² and c² per axis; equal at the start: every axis lags fully
         self.err_sq = np.ones(3)
@@ -89,6 +101,7 @@ class CommandFocus:
             config.command_focus,
             config.command_focus_halflife_steps,
             gain=config.command_focus_gain,
+            commanded_only=config.command_focus_commanded_only,
         )
 
     @property
@@ -117,7 +130,10 @@ class CommandFocus:
     def update(self, command: np.ndarray, velocity: np.ndarray) -> None:
         """One policy step of every env: ``command`` and the tracked ``velocity`` (v_x, v_y, ω_z)
         in the body frame, both ``[N, 3]``."""
-        self.err_sq = self._decay * self.err_sq + ((command - velocity) ** 2).sum(0)
+        err = (command - velocity) ** 2
+        if self.commanded_only:
+            err = np.where(command != 0, err, 0.0)
+        self.err_sq = self._decay * self.err_sq + err.sum(0)
         self.cmd_sq = self._decay * self.cmd_sq + (command**2).sum(0)
 
     def sample(

@@ -62,6 +62,9 @@ class LocomotionConfig:
     command_focus_gain: float = 1.0
     """g > 0 in the focus share above: 1 proportional to the lag gap; g > 1 saturates at
     ``command_focus`` once the gap reaches 1/g."""
+    command_focus_commanded_only: bool = False
+    """Measure each axis's lag only on the steps where that axis is commanded (≠ 0)
+    (``CommandFocus.commanded_only``); False: on every step."""
     command_focus_halflife_steps: float = 250.0
     """Half-life of the lag's running sums, in policy steps (250 ≈ 10 iterations of 24 steps)."""
     held_commands: tuple[tuple[float, float, float], ...] = ()
@@ -195,6 +198,7 @@ class LocomotionConfig:
             ),
             "command_focus": number(0, 1, open_lo=False),
             "command_focus_gain": number(0),
+            "command_focus_commanded_only": (bool, None, "must be True or False"),
             "command_focus_halflife_steps": number(1, open_lo=False),
             "held_commands": (tuple, None, "must be a tuple of (v_x, v_y, ω_z) triples"),
             "gait_frequency": number(0, 10),

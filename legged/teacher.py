@@ -168,6 +168,9 @@ class TeacherConfig:
     command_focus_gain: float = 1.0
     """g > 0: the focused share is ``command_focus · min(1, g · lag gap)``
     (``LocomotionConfig.command_focus_gain``); 1: proportional to the gap."""
+    command_focus_commanded_only: bool = False
+    """Lag of an axis measured only where it is commanded
+    (``LocomotionConfig.command_focus_commanded_only``)."""
     command_focus_halflife_steps: float = 250.0
     """Half-life of the lag measurement (policy steps)."""
     terrain: str = "flat"
@@ -331,6 +334,7 @@ class TeacherConfig:
             command_keep_prob=as_tuple(self.command_keep_prob),
             command_focus=self.command_focus,
             command_focus_gain=self.command_focus_gain,
+            command_focus_commanded_only=self.command_focus_commanded_only,
             command_focus_halflife_steps=self.command_focus_halflife_steps,
             terrain=self.terrain,
             terrain_curriculum="off" if flat else self.terrain_curriculum,
@@ -350,6 +354,7 @@ TeacherConfig.LEGACY_DEFAULTS = {
     "command_focus": 0.0,
     "command_focus_halflife_steps": 250.0,
     "command_focus_gain": 1.0,
+    "command_focus_commanded_only": False,
     "k_tracking_end": None,
 }
 

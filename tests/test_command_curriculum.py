@@ -240,3 +240,26 @@ def test_focus_gain_is_validated_in_both_configs():
         envs.LocomotionConfig(num_envs=2, command_focus=0.5, command_focus_gain=3.0)
     )
     assert core.command_focus.gain == 3.0
+
+
+def test_commanded_only_lag_ignores_drift_on_uncommanded_axes():
+    # single-axis lateral commands; the policy follows v_y exactly and drifts 0.3 on the others
+    cmd = np.array([[0.0, 0.5, 0.0], [1.0, 0.0, 0.0]])
+    vel = np.array([[0.3, 0.5, 0.3], [0.5, 0.0, 0.3]])
+    plain = CommandFocus(focus=1.0, halflife_steps=1e9)  # no forgetting: plain sums
+    masked = CommandFocus(focus=1.0, halflife_steps=1e9, commanded_only=True)
+    for f in (plain, masked):
+        f.err_sq, f.cmd_sq = np.zeros(3), np.zeros(3)
+        f.update(cmd, vel)
+    # by hand: plain err (0.09 + 0.25, 0, 0.09 + 0.09), cmd (1, 0.25, 0)
+    np.testing.assert_allclose(plain.err_sq, [0.34, 0.0, 0.18])
+    np.testing.assert_allclose(plain.lag, [0.34, 0.0, 1.0])  # ω_z: error and no command
+    # masked: v_x counts only row 1 (0.25), ω_z nothing (never commanded → lag 1 by definition)
+    np.testing.assert_allclose(masked.err_sq, [0.25, 0.0, 0.0])
+    np.testing.assert_allclose(masked.lag, [0.25, 0.0, 1.0])
+    core = envs.LocomotionCore(
+        envs.LocomotionConfig(num_envs=2, command_focus=0.5, command_focus_commanded_only=True)
+    )
+    assert core.command_focus.commanded_only
+    with pytest.raises(ValueError, match="command_focus_commanded_only"):
+        envs.LocomotionConfig(command_focus_commanded_only="yes").validate()
