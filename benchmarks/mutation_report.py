@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import csv
 import re
+import shutil
 import subprocess
 import sys
 from collections import Counter, defaultdict
@@ -62,6 +63,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-run", action="store_true", help="report the last run only")
     args = p.parse_args(argv)
     if not args.no_run:
+        # a clean start: mutmut keeps a module it copied unmutated (not in only_mutate then) as
+        # "unmodified" after it is added, and its cached test map misses the new modules' tests
+        shutil.rmtree(ROOT / "mutants", ignore_errors=True)
         subprocess.run([*MUTMUT, "run"], cwd=ROOT, check=True)
     results, equivalent = read_results(), read_equivalent()
     counts: dict[str, Counter] = defaultdict(Counter)
