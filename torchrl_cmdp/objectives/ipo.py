@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 
-import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
@@ -107,6 +106,8 @@ class IPOLoss(ConstrainedPolicyLoss):
     ) -> None:
         super().__init__(actor_network, constraints, gamma=gamma, **kwargs)
         t = torch.as_tensor(barrier_t, dtype=torch.float32).flatten()
+        # The policy barriers use the mean t (t is a scalar in the paper).
+        self.policy_t = float(t.mean())
         if t.numel() == 1:
             t = t.expand(self.num_constraints).clone()
         if t.numel() != self.num_constraints:
@@ -131,8 +132,6 @@ class IPOLoss(ConstrainedPolicyLoss):
                 f"{sorted(set(costs) - set(names))})."
             )
         self.policy_costs = [costs[n] for n in names]
-        # The policy barriers use the mean t (t is a scalar in the paper).
-        self.policy_t = float(np.mean(barrier_t))
 
     @property
     def num_barriers(self) -> int:
