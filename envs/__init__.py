@@ -4,6 +4,7 @@
   :class:`~envs.core.LocomotionCore`, configured by :class:`LocomotionConfig`;
 * :func:`paper_constraints`, :func:`paper_cost_transform` (a compiled
   :class:`PaperCostTransform`), :func:`paper_policy_costs` (symmetry) — the paper's 11 constraints;
+* :func:`task_layout` — the declared o_t / p_t layout of a config, without building an env;
 * :func:`load` — a ``dm_env.Environment`` view (one env) over the same task code;
 * :mod:`envs.robots` — robot descriptions, built-in robots and external MJCF loading.
 """
@@ -22,6 +23,7 @@ from envs.constraints import (
 )
 from envs.core import LocomotionCore
 from envs.dm_env_view import TASKS, LocomotionDMEnv, load
+from envs.layout import TaskLayout, task_layout
 from envs.locomotion import LeggedLocomotion
 from envs.randomization import DomainRandomization
 from envs.robots import *  # noqa: F401,F403  (RobotSpec, built-in robots, MJCF builders)
@@ -38,6 +40,7 @@ __all__ = [
     "LocomotionDMEnv",
     "PaperCostTransform",
     "TASKS",
+    "TaskLayout",
     "load",
     "mirror_functions",
     "paper_constraints",
@@ -45,5 +48,6 @@ __all__ = [
     "paper_cost_transform",
     "paper_policy_costs",
     "symmetry_cost",
+    "task_layout",
     *_robots_all,
 ]

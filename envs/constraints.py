@@ -15,6 +15,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from envs.layout import TaskLayout
+from envs.robots import RobotSpec
 from torchrl_cmdp import (
     AverageConstraint,
     ConstraintSet,
@@ -237,9 +239,8 @@ def _partners(names, *, allow_self: bool = False) -> list[int]:
     return out
 
 
-def _mirror_maps(core) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _mirror_maps(spec: RobotSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Joint permutation + signs and leg permutation for the reflection y → −y."""
-    spec = core.spec
     legs = _partners(spec.leg_names)
     perm, sign = [], []
     leg_joints = spec.leg_joint_indices
@@ -256,17 +257,18 @@ def _mirror_maps(core) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def mirror_functions(
-    core,
+    spec: RobotSpec, layout: TaskLayout
 ) -> tuple[Callable[[TensorDictBase], TensorDictBase], Callable[[torch.Tensor], torch.Tensor]]:
     """``(Ψ_s, Ψ_a)`` for the reflection about the base's sagittal (XZ) plane.
 
     Ψ_a swaps left/right legs and flips lateral joint angles (abduction, hip yaw/roll); Ψ_s does the
     same on every block of the observation and flips the lateral components of the command
     (v_y, ω_z), gravity (g_y) and angular velocity (ω_x, ω_z). The privileged vector is mirrored
-    too (lateral velocity, per-leg blocks swapped).
+    too (lateral velocity, per-leg blocks swapped). ``layout``: the task's (``envs.task_layout``
+    or an env's ``core.layout``).
     """
-    perm, sign, legs = _mirror_maps(core)
-    nl, P = core.nl, core.layout.scan_points
+    perm, sign, legs = _mirror_maps(spec)
+    nl, P = layout.n_legs, layout.scan_points
     perm_t, sign_t, legs_t = (
         torch.as_tensor(perm),
         torch.as_tensor(sign, dtype=torch.float32),
@@ -278,7 +280,7 @@ def mirror_functions(
         "linear": torch.tensor([1.0, -1.0, 1.0]),  # only v_y flips
         "angular": torch.tensor([-1.0, 1.0, -1.0]),
     }
-    body_perm = torch.as_tensor(_partners(core.contact_bodies, allow_self=True))
+    body_perm = torch.as_tensor(_partners(layout.contact_bodies, allow_self=True))
     scan_points = (-torch.arange(P)) % P  # the scan circle mirrored: point angle θ → −θ
 
     def joints(x):  # [..., nj]
@@ -304,7 +306,7 @@ def mirror_functions(
     }
 
     def mirror(which: str):
-        blocks = core.layout.blocks(which)
+        blocks = layout.blocks(which)
 
         def apply(v: torch.Tensor) -> torch.Tensor:
             parts, i = [], 0
@@ -332,14 +334,19 @@ def mirror_functions(
     return mirror_state, mirror_action
 
 
-def symmetry_cost(core, max_samples: int | None = None) -> SymmetryCost:
-    """The symmetry constraint's differentiable cost for the robot of ``core``."""
-    mirror_state, mirror_action = mirror_functions(core)
+def symmetry_cost(
+    spec: RobotSpec, layout: TaskLayout, max_samples: int | None = None
+) -> SymmetryCost:
+    """The symmetry constraint's differentiable cost for robot ``spec`` on ``layout``."""
+    mirror_state, mirror_action = mirror_functions(spec, layout)
     return SymmetryCost(mirror_state, mirror_action, max_samples=max_samples)
 
 
 def paper_policy_costs(
-    core, constraints: ConstraintSet, max_samples: int | None = None
+    spec: RobotSpec,
+    layout: TaskLayout,
+    constraints: ConstraintSet,
+    max_samples: int | None = None,
 ) -> dict[str, SymmetryCost]:
     """``{name: cost}`` for the policy constraints of ``constraints`` (the paper's: symmetry),
     as :class:`~torchrl_cmdp.objectives.IPOLoss` and :func:`envs.evaluate_policy` take them."""
@@ -348,4 +355,4 @@ def paper_policy_costs(
         raise ValueError(f"paper_policy_costs: no cost for policy constraint(s) {unknown}")
     if "symmetry" not in constraints.policy.names:
         return {}
-    return {"symmetry": symmetry_cost(core, max_samples=max_samples)}
+    return {"symmetry": symmetry_cost(spec, layout, max_samples=max_samples)}

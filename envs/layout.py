@@ -15,10 +15,16 @@ signed), ``legs`` (per leg: partner leg), ``bodies`` (per contact body: partner 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-__all__ = ["Block", "TaskLayout", "history_steps"]
+from envs.robots import add_contact_sensors, build_mjcf, get_robot
+
+if TYPE_CHECKING:
+    from envs.config import LocomotionConfig
+
+__all__ = ["Block", "TaskLayout", "history_steps", "task_layout"]
 
 MIRROR_KINDS = ("none", "command", "gravity", "linear", "angular", "joints", "legs", "bodies",
                 "scan")  # fmt: skip
@@ -51,8 +57,8 @@ class TaskLayout:
     Example:
         >>> layout = TaskLayout.build(n_joints=12, n_legs=4, contact_bodies=("trunk",),
         ...                           scan_points=8, policy_dt=0.02)
-        >>> layout.obs_dim, layout.priv_dim
-        (137, 50)
+        >>> layout.obs_dim, layout.priv_dim, layout.n_joints
+        (137, 50, 12)
         >>> layout.slices("observation")["joint_pos"]
         slice(9, 21, None)
     """
@@ -61,6 +67,10 @@ class TaskLayout:
     privileged: tuple[Block, ...]
     history: tuple[int, ...]
     scan_points: int
+    n_joints: int
+    n_legs: int
+    contact_bodies: tuple[str, ...]
+    """Bodies watched for contact (p_t's ``body_contact`` entries, in this order)."""
 
     @classmethod
     def build(
@@ -101,7 +111,7 @@ class TaskLayout:
             Block("foot_clearance", nl, "legs"),
             Block("height_scan", nl * scan_points, "scan"),
         ]
-        return cls(tuple(obs), tuple(priv), hist, scan_points)
+        return cls(tuple(obs), tuple(priv), hist, scan_points, nj, nl, tuple(contact_bodies))
 
     def blocks(self, which: str) -> tuple[Block, ...]:
         if which not in ("observation", "privileged"):
@@ -141,3 +151,16 @@ class TaskLayout:
                     f"{parts[b.name].shape[-1]}, the layout says {b.width}"
                 )
         return np.concatenate([parts[b.name] for b in blocks], -1)
+
+
+def task_layout(config: LocomotionConfig) -> TaskLayout:
+    """The layout of the task ``config`` describes, read from the robot's ``MjSpec`` without
+    compiling it — what a network's input width or the mirror maps need before (or without) an
+    env. The env's own ``core.layout`` is the same object's twin, built from the compiled model."""
+    spec = get_robot(config.robot)
+    mj_spec = build_mjcf(spec, timestep=config.sim_dt, floor=True, **config.solver)
+    watched = add_contact_sensors(mj_spec, set(spec.foot_geom_names))
+    bodies = tuple(dict.fromkeys(mj_spec.geom(g).parent.name for g in watched))
+    return TaskLayout.build(
+        spec.n_joints, spec.n_legs, bodies, config.height_scan_points, config.policy_dt
+    )

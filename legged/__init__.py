@@ -8,7 +8,14 @@ task suite) → ``legged`` (this application) → ``recipes/`` and ``benchmarks/
 
 from legged.runs import load_run
 from legged.student import RecurrentPolicy, StudentConfig, load_teacher, make_student
-from legged.teacher import TeacherConfig, make_agent, make_constraints, make_env, make_optimiser
+from legged.teacher import (
+    TeacherConfig,
+    make_agent,
+    make_constraints,
+    make_env,
+    make_optimiser,
+    task_layout,
+)
 
 __all__ = [
     "RecurrentPolicy",
@@ -21,4 +28,5 @@ __all__ = [
     "make_env",
     "make_optimiser",
     "make_student",
+    "task_layout",
 ]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import envs
 from legged.student import StudentConfig, load_teacher, make_student
-from legged.teacher import TeacherConfig, make_agent, make_env
+from legged.teacher import TeacherConfig, make_agent, task_layout
 from torchrl_cmdp.checkpoint import load_checkpoint
 from torchrl_cmdp.runs import load_config
 
@@ -21,14 +21,13 @@ def load_run(run_dir: Path):
     if "teacher_run" in saved:
         scfg = load_config(StudentConfig, run_dir)
         tcfg, _ = load_teacher(Path(scfg.teacher_run))
-        core = make_env(tcfg, 1, 0).base_env.core
-        actor = make_student(tcfg, core, scfg)
+        actor = make_student(tcfg, task_layout(tcfg), scfg)
         actor.load_state_dict(
             load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["student"])["student"]
         )
         return "student", tcfg, actor.eval(), scfg, None
     tcfg = load_config(TeacherConfig, run_dir)
-    actor, _, _ = make_agent(tcfg, make_env(tcfg, 1, 0).base_env.core)
+    actor, _, _ = make_agent(tcfg, task_layout(tcfg))
     ck = load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])
     actor.load_state_dict(ck["actor"])
     reached = envs.LocomotionCore.curriculum_state(ck.get("env"))

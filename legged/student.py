@@ -14,7 +14,8 @@ from pathlib import Path
 import torch
 from torchrl.envs import InitTracker
 
-from legged.teacher import TeacherConfig, make_agent, make_env
+import envs
+from legged.teacher import TeacherConfig, make_agent, make_env, task_layout
 from torchrl_cmdp.checkpoint import load_checkpoint
 from torchrl_cmdp.modules import StudentActor
 from torchrl_cmdp.runs import check_fields, load_config, run_field_rules
@@ -123,8 +124,7 @@ def load_teacher(run_dir: Path):
     """The teacher's config and actor from its run folder."""
     tcfg = load_config(TeacherConfig, run_dir)
     ck = load_checkpoint(run_dir / "checkpoints" / "latest.pt", required=["actor"])
-    env = make_env(tcfg, 1, 0)
-    actor, _, _ = make_agent(tcfg, env.base_env.core)
+    actor, _, _ = make_agent(tcfg, task_layout(tcfg))
     actor.load_state_dict(ck["actor"])
     return tcfg, actor.eval()
 
@@ -136,10 +136,11 @@ def student_env(tcfg: TeacherConfig, student: StudentActor, num_envs: int, seed:
     return env
 
 
-def make_student(tcfg: TeacherConfig, core, cfg: StudentConfig) -> StudentActor:
+def make_student(tcfg: TeacherConfig, layout: envs.TaskLayout, cfg: StudentConfig) -> StudentActor:
+    """The GRU student for ``tcfg``'s task (``layout``: :func:`legged.teacher.task_layout`)."""
     return StudentActor(
-        core.obs_dim,
-        core.nj,
+        layout.obs_dim,
+        layout.n_joints,
         latent_dim=tcfg.latent_dim,
         hidden_size=cfg.hidden_size,
         actor_cells=tcfg.actor_cells,

@@ -8,10 +8,10 @@ rebuild a run the same way without importing one another.
 
 Example::
 
-    >>> from legged.teacher import TeacherConfig, make_agent, make_env
+    >>> from legged.teacher import TeacherConfig, make_agent, make_env, task_layout
     >>> cfg = TeacherConfig(num_envs=4).validate()
     >>> env = make_env(cfg, cfg.num_envs, cfg.seed)
-    >>> actor, value, cost_value = make_agent(cfg, env.base_env.core)
+    >>> actor, value, cost_value = make_agent(cfg, task_layout(cfg))
     >>> actor(env.reset())["action"].shape
     torch.Size([4, 12])
 """
@@ -400,15 +400,22 @@ def make_env(
     return TransformedEnv(base, envs.paper_cost_transform(base, cs))
 
 
+def task_layout(cfg: TeacherConfig) -> envs.TaskLayout:
+    """The o_t / p_t layout of ``cfg``'s task (its widths, joints, contact bodies), without
+    building an env."""
+    return envs.task_layout(cfg.env_config(1, 0))
+
+
 def make_agent(
-    cfg: TeacherConfig, core, constraints: ConstraintSet | None = None
+    cfg: TeacherConfig, layout: envs.TaskLayout, constraints: ConstraintSet | None = None
 ) -> tuple[TeacherActor, ValueOperator, MultiHeadCostValue]:
     """Actor, value critic and a cost critic with one head per measured constraint of
-    ``constraints`` (default: :func:`make_constraints`'s 10)."""
+    ``constraints`` (default: :func:`make_constraints`'s 10), sized by ``layout``
+    (:func:`task_layout`, or an env's ``core.layout``)."""
     actor = TeacherActor(
-        core.obs_dim,
-        core.priv_dim,
-        core.nj,
+        layout.obs_dim,
+        layout.priv_dim,
+        layout.n_joints,
         latent_dim=cfg.latent_dim,
         actor_cells=cfg.actor_cells,
         init_std=cfg.init_std,
@@ -417,7 +424,7 @@ def make_agent(
     )
     if cfg.std_decay_steps > 0:  # scheduled, not learned (``scheduled_std``)
         actor.net.head.std_parameter.requires_grad_(False)
-    width = core.obs_dim + core.priv_dim
+    width = layout.obs_dim + layout.priv_dim
     value_net = MLP(
         in_features=width, out_features=1, num_cells=list(cfg.critic_cells), activation_class=nn.ELU
     )
@@ -435,7 +442,14 @@ def make_agent(
     return actor, value, cost_value
 
 
-def make_optimiser(cfg: TeacherConfig, actor, value, cost_value, core, constraints: ConstraintSet):
+def make_optimiser(
+    cfg: TeacherConfig,
+    actor,
+    value,
+    cost_value,
+    layout: envs.TaskLayout,
+    constraints: ConstraintSet,
+):
     """The policy loss and its updater for ``cfg.algorithm``, and the policy constraints' costs
     ``{name: cost}`` (symmetry; optimised by the IPO methods, measured for every algorithm)."""
     algo = cfg.algorithm
@@ -445,7 +459,9 @@ def make_optimiser(cfg: TeacherConfig, actor, value, cost_value, core, constrain
     if not reward_only:
         common["cost_critic_network"] = cost_value
     # the policy constraints' costs (symmetry): measured for every algorithm, optimised by IPO
-    policy_costs = envs.paper_policy_costs(core, constraints, cfg.symmetry_samples or None)
+    policy_costs = envs.paper_policy_costs(
+        envs.get_robot(cfg.robot), layout, constraints, cfg.symmetry_samples or None
+    )
     if not algo.startswith("ipo"):
         cs = cs.measured
     ipo_costs = policy_costs if cs.policy else None  # the IPO losses bound what the set holds

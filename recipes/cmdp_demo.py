@@ -81,7 +81,9 @@ def main() -> None:
         in_features=core.obs_dim + core.priv_dim,
         num_cells=[256, 128],
     )
-    policy_costs = envs.paper_policy_costs(core, constraints)  # {"symmetry": SymmetryCost}
+    policy_costs = envs.paper_policy_costs(
+        core.spec, core.layout, constraints
+    )  # {"symmetry": SymmetryCost}
     loss = IPOLoss(
         actor,
         constraints,

@@ -29,7 +29,7 @@ from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
 from legged.runs import load_run  # noqa: E402
 from legged.student import RecurrentPolicy  # noqa: E402
-from legged.teacher import make_constraints, make_env  # noqa: E402
+from legged.teacher import make_constraints  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError  # noqa: E402
 from torchrl_cmdp.runs import MetricsLog, OneLineArgumentParser, RunFolder  # noqa: E402
 
@@ -74,13 +74,14 @@ def main(argv: list[str] | None = None) -> Path:
         raise SystemExit(f"error: {args.run_dir} is not a run folder (no config.json)")
     torch.set_num_threads(1)
     kind, tcfg, actor, rcfg, reached = load_run(args.run_dir)
-    one_env = make_env(tcfg, 1, 0).base_env
-    base_cfg = one_env.config
+    base_cfg = tcfg.env_config(1, 0)  # evaluation sets its own env count and seed
     seed = tcfg.seed + 1000 if args.seed is None else args.seed
     # the run's constraints; a student (recurrent) is not measured on the policy constraints
     constraints = make_constraints(tcfg)
     constraints = constraints if kind == "teacher" else constraints.measured
-    policy_costs = envs.paper_policy_costs(one_env.core, constraints)
+    policy_costs = envs.paper_policy_costs(
+        envs.get_robot(tcfg.robot), envs.task_layout(base_cfg), constraints
+    )
     extra = (InitTracker(), actor.make_tensordict_primer()) if kind == "student" else ()
     result = evaluate_policy(actor, base_cfg, num_envs=args.num_envs, seconds=args.seconds, seed=seed,
                              constraints=constraints, policy_costs=policy_costs, env_transforms=extra,

@@ -14,7 +14,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "disable")
 
 from legged.runs import load_run  # noqa: E402
-from legged.teacher import make_env  # noqa: E402
+from legged.teacher import task_layout  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError  # noqa: E402
 from torchrl_cmdp.export import StudentPolicy, TeacherPolicy, export_policy  # noqa: E402
 from torchrl_cmdp.runs import OneLineArgumentParser  # noqa: E402
@@ -27,10 +27,13 @@ def main(argv: list[str] | None = None) -> dict[str, Path]:
     if not (args.run_dir / "config.json").is_file():
         raise SystemExit(f"error: {args.run_dir} is not a run folder (no config.json)")
     kind, tcfg, actor, *_ = load_run(args.run_dir)
-    core = make_env(tcfg, 1, 0).base_env.core
+    layout = task_layout(tcfg)
     policy = TeacherPolicy(actor) if kind == "teacher" else StudentPolicy(actor)
     paths = export_policy(
-        policy, args.run_dir / "export" / kind, obs_dim=core.obs_dim, privileged_dim=core.priv_dim
+        policy,
+        args.run_dir / "export" / kind,
+        obs_dim=layout.obs_dim,
+        privileged_dim=layout.priv_dim,
     )
     for k, v in paths.items():
         print(f"{k}: {v}")

@@ -99,8 +99,10 @@ def main(argv: list[str] | None = None) -> Path:
     constraints = make_constraints(cfg)  # one set: env costs, loss, critic heads, report
     env = make_env(cfg, cfg.num_envs, cfg.seed, constraints)
     base, core = env.base_env, env.base_env.core
-    actor, value, cost_value = make_agent(cfg, core, constraints)
-    loss, updater, policy_costs = make_optimiser(cfg, actor, value, cost_value, core, constraints)
+    actor, value, cost_value = make_agent(cfg, core.layout, constraints)
+    loss, updater, policy_costs = make_optimiser(
+        cfg, actor, value, cost_value, core.layout, constraints
+    )
     reward_only = cfg.algorithm in ("trpo", "ppo")
     critic_loss = ValueAndCostCriticLoss(value, None if reward_only else cost_value)
     critic_params = list(value.parameters()) + (

@@ -43,7 +43,7 @@ from legged.student import (  # noqa: E402
     make_student,
     student_env,
 )
-from legged.teacher import make_constraints, make_env, rng_state, set_rng_state  # noqa: E402
+from legged.teacher import make_constraints, rng_state, set_rng_state, task_layout  # noqa: E402
 from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.runs import (  # noqa: E402
     Budget,
@@ -94,8 +94,7 @@ def main(argv: list[str] | None = None) -> Path:
     np.random.seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
 
-    probe = make_env(tcfg, 1, 0).base_env.core
-    student = make_student(tcfg, probe, cfg)
+    student = make_student(tcfg, task_layout(tcfg), cfg)
     env = student_env(tcfg, student, cfg.num_envs, cfg.seed)
     base = env.base_env
     opt = torch.optim.Adam(student.parameters(), lr=cfg.lr)
@@ -190,7 +189,7 @@ def main(argv: list[str] | None = None) -> Path:
                             seed=tcfg.seed + 1000, constraints=constraints, env_transforms=extra())  # fmt: skip
     teacher_eval = evaluate_policy(teacher, base.config, num_envs=cfg.eval_envs, seconds=cfg.eval_seconds,
                                    seed=tcfg.seed + 1000, constraints=teacher_constraints,
-                                   policy_costs=envs.paper_policy_costs(base.core, teacher_constraints))  # fmt: skip
+                                   policy_costs=envs.paper_policy_costs(base.core.spec, base.core.layout, teacher_constraints))  # fmt: skip
     final["teacher/tracking_error"] = teacher_eval["tracking_error"]
     final["tracking_error_ratio"] = final["tracking_error"] / max(
         teacher_eval["tracking_error"], 1e-9

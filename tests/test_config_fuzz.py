@@ -91,8 +91,10 @@ def test_teacher_cli_values_are_refused_in_one_line_or_build(data, tmp_path_fact
     core = env.base_env.core
     if field in _SIZES and max(np.atleast_1d(getattr(cfg, field)), default=0) > 1024:
         return
-    actor, value, cost_value = teacher.make_agent(cfg, core)
-    teacher.make_optimiser(cfg, actor, value, cost_value, core, teacher.make_constraints(cfg))
+    actor, value, cost_value = teacher.make_agent(cfg, core.layout)
+    teacher.make_optimiser(
+        cfg, actor, value, cost_value, core.layout, teacher.make_constraints(cfg)
+    )
     td = env.reset()
     env.step(actor(td))
 
@@ -112,8 +114,7 @@ def test_student_cli_values_are_refused_in_one_line_or_build(data):
     if field in _SIZES and getattr(cfg, field) > 1024:
         return
     tcfg, _ = _teacher()
-    core = teacher.make_env(tcfg, 1, 0).base_env.core
-    student.make_student(tcfg, core, cfg)
+    student.make_student(tcfg, teacher.task_layout(tcfg), cfg)
 
 
 _CACHE: dict = {}

@@ -54,3 +54,21 @@ def test_each_block_holds_what_it_is_named_after(kernel):
     height = s["com_frame"][:, 0] * core.nominal_height
     np.testing.assert_allclose(p[:, sp["base_height"]][:, 0], height, rtol=1e-5)
     np.testing.assert_array_equal(p[:, sp["body_contact"]], s["body_contact"].astype(p.dtype))
+
+
+@pytest.mark.parametrize("robot", sorted(envs.ROBOTS))
+def test_task_layout_without_an_env_equals_the_envs_layout(robot):
+    """Read from the uncompiled MjSpec (contact bodies = the watched geoms' parents), the layout
+    equals the one the env builds from its compiled model (geom → body ids)."""
+    cfg = envs.LocomotionConfig(robot=robot, num_envs=1, height_scan_points=5, decimation=2)
+    core = envs.LocomotionCore(cfg)
+    layout = envs.task_layout(cfg)
+    assert layout == core.layout
+    assert layout.contact_bodies == core.index.contact_bodies
+    assert (layout.n_joints, layout.n_legs) == (core.nj, core.nl)
+    assert len(layout.contact_bodies) == core.index.geom_to_body.shape[1] >= 1
+
+
+def test_task_layout_on_terrain_ignores_the_height_field():
+    cfg = envs.LocomotionConfig(num_envs=1, terrain="mixed")
+    assert envs.task_layout(cfg) == envs.LocomotionCore(cfg).layout

@@ -22,9 +22,9 @@ def test_a_symmetry_limit_reaches_the_loss_and_stays_out_of_the_env_costs():
     env = make_env(cfg, 2, 0, cs)
     assert env.transform.constraints == cs.measured  # the env costs the ten it measures
     core = env.base_env.core
-    actor, value, cost_value = make_agent(cfg, core, cs)
+    actor, value, cost_value = make_agent(cfg, core.layout, cs)
     assert cost_value.num_costs == 10
-    loss, _, policy_costs = make_optimiser(cfg, actor, value, cost_value, core, cs)
+    loss, _, policy_costs = make_optimiser(cfg, actor, value, cost_value, core.layout, cs)
     assert loss.policy_constraints == cs.policy and list(policy_costs) == ["symmetry"]
     assert loss.policy_costs == [policy_costs["symmetry"]]
     assert policy_costs["symmetry"].max_samples == cfg.symmetry_samples
@@ -42,8 +42,8 @@ def test_baselines_optimise_the_measured_constraints_and_still_measure_symmetry(
     cs = make_constraints(cfg)
     env = make_env(cfg, 2, 0, cs)
     core = env.base_env.core
-    actor, value, cost_value = make_agent(cfg, core, cs)
-    loss, _, policy_costs = make_optimiser(cfg, actor, value, cost_value, core, cs)
+    actor, value, cost_value = make_agent(cfg, core.layout, cs)
+    loss, _, policy_costs = make_optimiser(cfg, actor, value, cost_value, core.layout, cs)
     assert loss.num_constraints == (0 if algorithm == "ppo" else 10)
     assert len(loss.policy_constraints) == 0 and list(policy_costs) == ["symmetry"]
 

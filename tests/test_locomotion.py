@@ -132,7 +132,7 @@ def test_mirror_of_mirror_is_identity(robot):
     core = _core(robot=robot, num_envs=3)
     obs = core.reset()
     core.step(np.random.default_rng(0).normal(size=(3, core.nj)))
-    mirror_state, mirror_action = mirror_functions(core)
+    mirror_state, mirror_action = mirror_functions(core.spec, core.layout)
     from tensordict import TensorDict
 
     o = torch.as_tensor(core._observe()["observation"], dtype=torch.float32)
@@ -150,7 +150,7 @@ def test_mirrored_physical_state_gives_mirrored_observation():
     # Pose the robot asymmetrically, then its mirror image; Ψ_s of one observation is the other's.
     core = _core(init_noise=0.0, num_envs=2)
     core.reset()
-    mirror_state, mirror_action = mirror_functions(core)
+    mirror_state, mirror_action = mirror_functions(core.spec, core.layout)
     q = core.q_nominal.copy()
     q[0] += 0.1  # FL abduction
     q[4] += 0.2  # FR hip flexion
@@ -183,7 +183,7 @@ def test_mirrored_tilted_moving_robot_gives_mirrored_observation_and_privileged(
 
     core = _core(init_noise=0.0, num_envs=2)
     core.reset()
-    mirror_state, mirror_action = mirror_functions(core)
+    mirror_state, mirror_action = mirror_functions(core.spec, core.layout)
     m, d = core.model, mujoco.MjData(core.model)
 
     def quat(axis, angle):

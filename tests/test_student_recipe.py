@@ -21,8 +21,8 @@ TCFG = TeacherConfig(num_envs=4, actor_cells=(16,), latent_dim=3)
 def parts():
     torch.manual_seed(0)
     core = make_env(TCFG, 1, 0).base_env.core
-    teacher, _, _ = make_agent(TCFG, core)
-    student = make_student(TCFG, core, StudentConfig(hidden_size=8))
+    teacher, _, _ = make_agent(TCFG, core.layout)
+    student = make_student(TCFG, core.layout, StudentConfig(hidden_size=8))
     return core, teacher.eval(), student
 
 
@@ -54,7 +54,7 @@ def test_distillation_loss_by_hand(parts):
 def test_each_env_follows_the_teacher_for_the_whole_chunk_with_probability_beta(parts, beta):
     core, teacher, _ = parts
     torch.manual_seed(1)
-    student = make_student(TCFG, core, StudentConfig(hidden_size=8))
+    student = make_student(TCFG, core.layout, StudentConfig(hidden_size=8))
     env = student_env(TCFG, student, 8, seed=3)
     gen = torch.Generator().manual_seed(7)
     follow = torch.rand(8, generator=torch.Generator().manual_seed(7)) < beta  # the same draw

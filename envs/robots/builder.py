@@ -427,7 +427,7 @@ def _free_joint_id(model: mujoco.MjModel, spec: RobotSpec) -> int:
     raise ValueError(f"source.root_body: body {spec.trunk_name!r} has no free joint")
 
 
-def add_contact_sensors(mj_spec: mujoco.MjSpec, foot_geoms: set[str]) -> list[tuple[str, str]]:
+def add_contact_sensors(mj_spec: mujoco.MjSpec, foot_geoms: set[str]) -> list[str]:
     """Adds a contact sensor to every collidable non-foot geom; returns their names (body contact
     = any of them touching anything: terrain or the robot itself)."""
     out = []
