@@ -38,7 +38,7 @@ def _task_step(
     n_scan = scan_offsets.shape[0]
     n_hist = err_hist.shape[1]
     (dt, sim_dt, freq, foot_radius, k_track, exp_kernel, k_torque, k_smooth, fall_height,
-     fall_tilt, nominal_height, max_steps) = params  # fmt: skip
+     fall_tilt, nominal_height, max_steps, w_x, w_y, w_z) = params  # fmt: skip
     two_pi_f = 2.0 * math.pi * freq
     for n in range(N):
         # --- torques the PD law applied in each substep (on the state before it)
@@ -112,10 +112,11 @@ def _task_step(
         ew = command[n, 2] - s[s_gyro[2]]
         err_xy, err_wz = ex * ex + ey * ey, ew * ew
         tracking_error[n, 0] = err_xy + err_wz
+        w_xy, w_wz = w_x * (ex * ex) + w_y * (ey * ey), w_z * (ew * ew)  # = err_* when w = 1
         if exp_kernel > 0.0:
-            rt = k_track * (math.exp(-err_xy) + math.exp(-1.5 * err_wz))
+            rt = k_track * (math.exp(-w_xy) + math.exp(-1.5 * w_wz))
         else:
-            rt = -k_track * (err_xy + err_wz)
+            rt = -k_track * (w_xy + w_wz)
         rq = -k_torque * tau_sq / dec
         d1, d2 = 0.0, 0.0
         for j in range(nj):
@@ -275,7 +276,7 @@ class CompiledTaskStep:
             cfg.policy_dt, cfg.sim_dt, cfg.gait_frequency, core.foot_radius, cfg.k_tracking,
             float(cfg.tracking_kernel == "exp"), core.k_torque, cfg.k_smoothness,
             cfg.fall_height_ratio * core.nominal_height, cfg.fall_tilt, core.nominal_height,
-            float(cfg.max_episode_steps),
+            float(cfg.max_episode_steps), *map(float, cfg.tracking_weights),
         )  # fmt: skip
         P = core.cfg.height_scan_points
         self._flat_ground = (

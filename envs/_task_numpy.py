@@ -72,12 +72,14 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
     k_track = core.k_tracking  # from the lags before this step (as the compiled kernel)
     core._track_traversability(core.command[:, :2], lin_vel_b[:, :2])
     core._track_command_lag(core.command, lin_vel_b, ang_vel_b[:, 2])
-    err_xy = ((core.command[:, :2] - lin_vel_b[:, :2]) ** 2).sum(1)
-    err_wz = (core.command[:, 2] - ang_vel_b[:, 2]) ** 2
+    d2 = (core.command - np.concatenate([lin_vel_b[:, :2], ang_vel_b[:, 2:]], 1)) ** 2
+    err_xy, err_wz = d2[:, 0] + d2[:, 1], d2[:, 2]
+    wx, wy, wz = cfg.tracking_weights
+    w_xy, w_wz = wx * d2[:, 0] + wy * d2[:, 1], wz * d2[:, 2]  # = err_* when w = 1 (exactly)
     if cfg.tracking_kernel == "l2":
-        r_track = -k_track * (err_xy + err_wz)
+        r_track = -k_track * (w_xy + w_wz)
     else:
-        r_track = k_track * (np.exp(-err_xy) + np.exp(-1.5 * err_wz))
+        r_track = k_track * (np.exp(-w_xy) + np.exp(-1.5 * w_wz))
     r_torque = -core.k_torque * (tau**2).sum(-1).mean(1)
     q1, q2 = core.q_des_hist[:, 0], core.q_des_hist[:, 1]
     r_smooth = -cfg.k_smoothness * (

@@ -79,6 +79,12 @@ class LocomotionConfig:
     k_c(exp(−‖Δv_xy‖²) + exp(−1.5 Δω_z²))."""
     k_tracking: float = 10.0
     """k_c (with ``k_tracking_end``: its value while no axis is followed)."""
+    tracking_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """w_a per axis (v_x, v_y, ω_z) in the tracking reward: ``l2`` −k_c Σ_a w_a Δ_a², ``exp``
+    k_c(exp(−w_x Δv_x² − w_y Δv_y²) + exp(−1.5 w_z Δω_z²)); (1, 1, 1): the paper's. The tracking
+    *error* (metric, command lag) stays unweighted. (1, 4, 1) weighs each axis by 1 / its
+    command half-range² (±1, ±0.5, ±1), so ignoring a full lateral command costs as much as
+    ignoring a full forward one."""
     k_tracking_end: float | None = None
     """Tracking-weight curriculum: k_c rises from ``k_tracking`` to this as the command
     curriculum's mean lag ℓ̄ falls, k_c = k_tracking + (k_tracking_end − k_tracking)(1 − ℓ̄)
@@ -209,6 +215,11 @@ class LocomotionConfig:
             ),
             "tracking_kernel": choice("l2", "exp"),
             "k_tracking": number(0, open_lo=False),
+            "tracking_weights": (
+                tuple,
+                lambda v: len(v) == 3 and all(finite(w) and w >= 0 for w in v) and max(v) > 0,
+                "must be 3 finite weights ≥ 0, not all 0",
+            ),
             "k_tracking_end": optional(number(0, open_lo=False)),
             "k_smoothness": number(0, open_lo=False),
             "torque_scale": number(0, open_lo=False),

@@ -144,6 +144,9 @@ class TeacherConfig:
     k_tracking: float = 30.0
     """k_c of the tracking reward (paper: 10). 30: with 10 the torque term outweighs what a first
     lateral step earns, and the walker never learns one (evidence: "Why the defaults")."""
+    tracking_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Per-axis weights (v_x, v_y, ω_z) of the tracking reward (``LocomotionConfig.
+    tracking_weights``); (1, 1, 1): the paper's."""
     k_tracking_end: float | None = None
     """Tracking-weight curriculum: k_c rises from ``k_tracking`` to this as the command lags fall
     (``envs.LocomotionConfig.k_tracking_end``; needs ``command_focus`` > 0); None: constant."""
@@ -326,6 +329,7 @@ class TeacherConfig:
             tracking_kernel=self.tracking_kernel,
             k_tracking=self.k_tracking,
             k_tracking_end=self.k_tracking_end,
+            tracking_weights=as_tuple(self.tracking_weights),
             k_smoothness=self.k_smoothness,
             torque_scale=self.torque_scale,
             command_vx=as_tuple(self.command_vx),

@@ -406,6 +406,37 @@ def test_commands_resampled_after_the_reward_that_used_them():
         obs = out["observation"].copy()
 
 
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+@pytest.mark.parametrize("tracking_kernel", ["l2", "exp"])
+def test_tracking_weights_weigh_each_axis_of_the_reward_not_the_error(kernel, tracking_kernel):
+    """r_track by hand from the signals: l2 −k_c Σ w_a Δ_a², exp k_c(e^(−w_x Δx² − w_y Δy²) +
+    e^(−1.5 w_z Δω²)); the tracking error stays Σ Δ_a²."""
+    w = (0.5, 4.0, 2.0)
+    core = _core(num_envs=3, tracking_weights=w, k_tracking=7.0, task_kernel=kernel,
+                 tracking_kernel=tracking_kernel)  # fmt: skip
+    core.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        out = core.step(rng.normal(0, 0.5, (3, core.nj)))
+        s = out["signals"]
+        v = np.concatenate([s["base_lin_vel"][:, :2], s["base_ang_vel"][:, 2:]], 1)
+        d2 = (s["command"] - v).astype(np.float64) ** 2
+        if tracking_kernel == "l2":
+            expected = -7.0 * (d2 @ np.array(w))
+        else:
+            expected = 7.0 * (np.exp(-(0.5 * d2[:, 0] + 4.0 * d2[:, 1])) + np.exp(-3.0 * d2[:, 2]))
+        np.testing.assert_allclose(out["reward_terms"]["tracking"], expected, rtol=1e-5)
+        np.testing.assert_allclose(s["tracking_error"][:, 0], d2.sum(1), rtol=1e-5)
+        assert np.abs(d2[:, 1]).max() > 0  # the lateral part is exercised
+
+
+def test_tracking_weights_are_validated():
+    for bad in ((1.0, -1.0, 1.0), (0.0, 0.0, 0.0), (1.0, 1.0), (1.0, float("nan"), 1.0)):
+        with pytest.raises(ValueError, match=r"^LocomotionConfig\.tracking_weights: must be 3 "
+                           r"finite weights ≥ 0, not all 0, got"):  # fmt: skip
+            envs.LocomotionConfig(tracking_weights=bad).validate()
+
+
 def test_blown_up_transition_repeats_the_previous_measurements():
     core = _core(num_envs=2)
     core.reset()

@@ -24,7 +24,7 @@ def _flatten(out: dict, prefix: str = "") -> dict:
     "overrides",
     [
         dict(robot="go1"),
-        dict(robot="anymal_c", tracking_kernel="exp", decimation=2),
+        dict(robot="anymal_c", tracking_kernel="exp", decimation=2, tracking_weights=(2, 3, .5)),
         dict(robot="biped", terrain="mixed", terrain_stage=3, terrain_curriculum="curriculum",
              randomization=DomainRandomization.paper()),
         dict(robot="go1", command_focus=0.8, command_focus_halflife_steps=3, k_tracking_end=60.0),
