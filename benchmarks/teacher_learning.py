@@ -26,6 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import save_plot, subplots, write_csv, write_markdown  # noqa: E402
 
 import envs  # noqa: E402
+from legged.teacher import TeacherConfig  # noqa: E402
+from torchrl_cmdp.runs import load_config  # noqa: E402
 
 ANCHOR = [(15, 0.69), (30, 0.47), (45, 0.25)]  # plain PPO from scratch, DESIGN.md
 GOAL = 0.20
@@ -51,9 +53,8 @@ def main() -> None:
         style = {"color": f"C{k % 10}", "ls": "-" if k < 10 else "--", "marker": "o"}
         rows, cfg, final = load(run)
         seed, name = cfg["config"]["seed"], run.name
-        constraints = constraints or envs.paper_constraints(
-            cfg["config"]["robot"], **cfg["config"]["limits"]
-        )
+        tcfg = load_config(TeacherConfig, run)  # flat (older runs) or nested config.json
+        constraints = constraints or envs.paper_constraints(tcfg.robot, **tcfg.limits)
         evals = [(r["wall_s"] / 60, r) for r in rows if "eval/tracking_error" in r]
         last = rows[-1]
         evals.append((last["wall_s"] / 60, {f"eval/{k}": v for k, v in final.items()}))

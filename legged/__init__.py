@@ -15,6 +15,7 @@ from legged.teacher import (
     make_env,
     make_optimiser,
     task_layout,
+    teacher_task,
 )
 
 __all__ = [
@@ -29,4 +30,5 @@ __all__ = [
     "make_optimiser",
     "make_student",
     "task_layout",
+    "teacher_task",
 ]

@@ -19,7 +19,7 @@ Example::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,17 +46,39 @@ __all__ = [
     "rng_state",
     "scheduled_std",
     "set_rng_state",
+    "task_layout",
+    "teacher_task",
 ]
 
 ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
+
+
+def teacher_task(**overrides) -> envs.LocomotionConfig:
+    """The teacher's default task: the paper's (``envs.LocomotionConfig``'s defaults) with the
+    training choices it departs on, each measured (``benchmarks/results/teacher_default/
+    README.md``, "Why the defaults"), then ``overrides``:
+
+    * ``k_tracking`` 30 (paper 10): with 10 the torque term outweighs what a first lateral step
+      earns, and the walker never learns one;
+    * ``torque_scale`` 0.5: s_τ 0.5 learned faster than 1 on Go1;
+    * ``command_focus`` 0.75 (not in the paper): with the paper's draws no run learned lateral
+      walking (``envs.command_curriculum.CommandFocus``);
+    * ``num_envs`` 512 and ``terrain_curriculum`` "curriculum" (used once ``terrain`` is
+      generated; on flat ground the env gets "off").
+    """
+    base = dict(num_envs=512, k_tracking=30.0, torque_scale=0.5, command_focus=0.75,
+                terrain_curriculum="curriculum")  # fmt: skip
+    return envs.LocomotionConfig(**{**base, **overrides})
 
 
 @dataclass
 class TeacherConfig:
     """Everything a run depends on (saved to ``config.json``; each field is a CLI flag)."""
 
-    robot: str = "go1"
-    """Built-in robot (``envs.ROBOTS``)."""
+    task: envs.LocomotionConfig = field(default_factory=lambda: teacher_task())
+    """The task (``envs.LocomotionConfig``: robot, rewards, commands, terrain, physics), its
+    fields flags of their own names (``--robot``, ``--k-tracking``, ``--terrain``); its
+    ``num_envs`` and ``seed`` are this config's. Default: :func:`teacher_task`."""
     algorithm: str = "ipo-trpo"
     """One of ipo-trpo, ipo-ppo, cpo, p3o, ppo-lag, trpo (reward only), ppo (reward only)."""
     seed: int = 0
@@ -68,9 +90,6 @@ class TeacherConfig:
     budget_steps: int = 0
     """Env-step budget; 0 = no limit. With both set, the first reached ends training. A
     step budget makes a run reproducible to the bit (a time budget depends on the machine)."""
-    decimation: int = 4
-    """Physics steps (5 ms) per policy step: 4 = 50 Hz, 2 = the paper's 100 Hz (no faster here:
-    benchmarks/results/policy_rate/README.md)."""
     num_envs: int = 512
     """Parallel simulations."""
     steps_per_iteration: int = 24
@@ -139,53 +158,6 @@ class TeacherConfig:
     limits: dict[str, float] = field(default_factory=dict)
     """Constraint-limit overrides by name, any of the 11 (``--limit contact_velocity=0.1``,
     ``--limit symmetry=0.05``)."""
-    tracking_kernel: str = "l2"
-    """Command-tracking reward kernel: ``l2`` (paper default) or ``exp``."""
-    k_tracking: float = 30.0
-    """k_c of the tracking reward (paper: 10). 30: with 10 the torque term outweighs what a first
-    lateral step earns, and the walker never learns one (evidence: "Why the defaults")."""
-    tracking_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    """Per-axis weights (v_x, v_y, ω_z) of the tracking reward (``LocomotionConfig.
-    tracking_weights``); (1, 1, 1): the paper's."""
-    k_tracking_end: float | None = None
-    """Tracking-weight curriculum: k_c rises from ``k_tracking`` to this as the command lags fall
-    (``envs.LocomotionConfig.k_tracking_end``; needs ``command_focus`` > 0); None: constant."""
-    k_smoothness: float = 0.06
-    """k_s of the smoothness reward."""
-    torque_scale: float = 0.5
-    """s_τ in k_τ = s_τ·k̂_τ·m̄/m — the one reward knob the paper adjusts per robot; 0.5 learned
-    faster than 1 on Go1 (benchmarks/results/teacher_default/README.md, "Why the defaults")."""
-    command_vx: tuple[float, float] = (-1.0, 1.0)
-    """Forward velocity command range (m/s)."""
-    command_vy: tuple[float, float] = (-0.5, 0.5)
-    """Lateral velocity command range (m/s)."""
-    command_wz: tuple[float, float] = (-1.0, 1.0)
-    """Yaw-rate command range (rad/s)."""
-    command_keep_prob: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    """Probability that each training command component (v_x, v_y, ω_z) is drawn from its range,
-    else 0 (``LocomotionConfig.command_keep_prob``). Evaluation always draws all three."""
-    command_focus: float = 0.75
-    """Command curriculum: up to this share of training commands is single-axis on the axes followed
-    worse than the best one (``envs.command_curriculum.CommandFocus``); 0: the paper's draws. Not
-    in the paper: with its draws no run learned lateral walking ("Why the defaults")."""
-    command_focus_gain: float = 1.0
-    """g > 0: the focused share is ``command_focus · min(1, g · lag gap)``
-    (``LocomotionConfig.command_focus_gain``); 1: proportional to the gap."""
-    command_focus_commanded_only: bool = False
-    """Lag of an axis measured only where it is commanded
-    (``LocomotionConfig.command_focus_commanded_only``)."""
-    command_focus_halflife_steps: float = 250.0
-    """Half-life of the lag measurement (policy steps)."""
-    terrain: str = "flat"
-    """``flat``, ``mixed`` (the five types) or one terrain type (``envs.terrain.TERRAINS``)."""
-    terrain_curriculum: str = "curriculum"
-    """On generated terrain: ``curriculum`` (stage caps rise with traversability), ``uniform`` or
-    ``off`` (every tile at stage 0)."""
-    curriculum_threshold: float = 0.8
-    """A terrain type's stage cap rises when the mean traversability of its last
-    ``curriculum_window`` episodes at the cap exceeds this (in [0, 1])."""
-    curriculum_window: int = 20
-    """Episodes at the cap, per terrain type, averaged for a curriculum decision."""
     domain_randomization: bool = False
     """Turn on all six randomisations (``envs.DomainRandomization.paper()``)."""
     eval_envs: int = 64
@@ -226,6 +198,16 @@ class TeacherConfig:
     """Run folder name; empty: ``<algorithm>_<robot>_s<seed>_<date>``."""
     preset: str = "default"
     """``default`` or ``smoke`` (a ≤ 2 min run that writes every artefact)."""
+
+    def __post_init__(self) -> None:
+        # one source for the env count and the seed: this config's (the task's follow them)
+        if isinstance(self.task, envs.LocomotionConfig):
+            self.task = replace(self.task, num_envs=self.num_envs, seed=self.seed)
+
+    @property
+    def robot(self) -> str:
+        """The task's robot (``task.robot``)."""
+        return self.task.robot
 
     def validate(self) -> TeacherConfig:
         """Refuses values outside their range with a ``ValueError`` naming the field."""
@@ -288,14 +270,18 @@ class TeacherConfig:
                 "must be empty or a run folder with checkpoints/latest.pt",
             ),
             "preset": (str, lambda v: v in PRESETS, f"must be one of {sorted(PRESETS)}"),
-            "terrain_curriculum": (
-                str,
-                lambda v: v in ("curriculum", "uniform", "off"),
-                "must be 'curriculum', 'uniform' or 'off'",
-            ),
             **{f: (bool, None, "must be true or false") for f in flags},
         }
+        if not isinstance(self.task, envs.LocomotionConfig):
+            raise ValueError(
+                f"TeacherConfig.task: must be an envs.LocomotionConfig, got {type(self.task).__name__}"
+            )
         check_fields(self, rules)
+        if self.task.terrain_curriculum not in ("curriculum", "uniform", "off"):  # off on flat
+            raise ValueError(
+                "TeacherConfig.terrain_curriculum: must be 'curriculum', 'uniform' or 'off', got "
+                f"{self.task.terrain_curriculum!r}"
+            )
         try:  # the env's own fields (robot, rewards, commands, terrain) by its own rules
             self.env_config().validate()
         except ValueError as err:
@@ -315,38 +301,17 @@ class TeacherConfig:
         return self
 
     def env_config(self, num_envs: int | None = None, seed: int | None = None):
-        """The :class:`envs.LocomotionConfig` of this run's training env."""
-        flat = self.terrain == "flat"
-
-        def as_tuple(v):  # a JSON list back to a tuple; anything else is left to validate()
-            return tuple(v) if isinstance(v, (list, tuple)) else v
-
-        return envs.LocomotionConfig(
-            robot=self.robot,
+        """The :class:`envs.LocomotionConfig` of this run's training env: ``task`` with this
+        run's (or the given) env count and seed; on flat ground no terrain curriculum."""
+        task = self.task
+        return replace(
+            task,
             num_envs=self.num_envs if num_envs is None else num_envs,
             seed=self.seed if seed is None else seed,
-            decimation=self.decimation,
-            tracking_kernel=self.tracking_kernel,
-            k_tracking=self.k_tracking,
-            k_tracking_end=self.k_tracking_end,
-            tracking_weights=as_tuple(self.tracking_weights),
-            k_smoothness=self.k_smoothness,
-            torque_scale=self.torque_scale,
-            command_vx=as_tuple(self.command_vx),
-            command_vy=as_tuple(self.command_vy),
-            command_wz=as_tuple(self.command_wz),
-            command_keep_prob=as_tuple(self.command_keep_prob),
-            command_focus=self.command_focus,
-            command_focus_gain=self.command_focus_gain,
-            command_focus_commanded_only=self.command_focus_commanded_only,
-            command_focus_halflife_steps=self.command_focus_halflife_steps,
-            terrain=self.terrain,
-            terrain_curriculum="off" if flat else self.terrain_curriculum,
-            curriculum_threshold=self.curriculum_threshold,
-            curriculum_window=self.curriculum_window,
+            terrain_curriculum="off" if task.terrain == "flat" else task.terrain_curriculum,
             randomization=envs.DomainRandomization.paper()
             if self.domain_randomization
-            else envs.DomainRandomization(),
+            else task.randomization,
         )
 
 

@@ -11,6 +11,7 @@ from scipy import stats
 import envs
 from envs.command_curriculum import CommandFocus
 from legged.teacher import TeacherConfig
+from torchrl_cmdp.runs import replace_fields
 
 
 def test_lag_matches_the_hand_computed_forgetting_sums():
@@ -142,9 +143,9 @@ def test_the_tracking_weight_needs_the_command_curriculum():
     with pytest.raises(ValueError, match="k_tracking_end: .*needs command_focus > 0"):
         envs.LocomotionConfig(k_tracking_end=30.0).validate()
     with pytest.raises(ValueError, match="TeacherConfig.k_tracking_end: must be a finite"):
-        replace(TeacherConfig(), k_tracking_end=-1.0).validate()
+        replace_fields(TeacherConfig(), k_tracking_end=-1.0).validate()
     with pytest.raises(ValueError, match="TeacherConfig.k_tracking_end"):
-        replace(TeacherConfig(), k_tracking_end=30.0, command_focus=0.0).validate()
+        replace_fields(TeacherConfig(), k_tracking_end=30.0, command_focus=0.0).validate()
     # held-command probes measure no lag: k_c stays k_tracking
     held = envs.LocomotionConfig(num_envs=1, command_focus=1.0, k_tracking_end=50.0,
                                  held_commands=((1.0, 0, 0),))  # fmt: skip
@@ -210,7 +211,7 @@ def test_off_by_default_and_never_in_probes_or_evaluation():
 )
 def test_teacher_config_refuses_bad_curriculum_fields(field, value, match):
     with pytest.raises(ValueError, match=match):
-        replace(TeacherConfig(), **{field: value}).validate()
+        replace_fields(TeacherConfig(), **{field: value}).validate()
 
 
 @pytest.mark.parametrize(
@@ -235,7 +236,7 @@ def test_focus_gain_is_validated_in_both_configs():
     with pytest.raises(ValueError, match="command_focus_gain"):
         envs.LocomotionConfig(command_focus=0.5, command_focus_gain=-1.0).validate()
     with pytest.raises(ValueError, match="command_focus_gain"):
-        replace(TeacherConfig(), command_focus_gain=0.0).validate()
+        replace_fields(TeacherConfig(), command_focus_gain=0.0).validate()
     core = envs.LocomotionCore(
         envs.LocomotionConfig(num_envs=2, command_focus=0.5, command_focus_gain=3.0)
     )

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 import envs
 from envs.randomization import DomainRandomization
 from legged import student, teacher
-from torchrl_cmdp.runs import parse_config
+from torchrl_cmdp.runs import config_flags, parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -37,8 +37,9 @@ _SIZES = {"num_envs", "eval_envs", "probe_envs", "actor_cells", "critic_cells", 
 
 
 def _argv(cls, data) -> tuple[str, list[str]]:
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
+    flags = config_flags(cls)  # a nested config's fields too (the teacher's task)
+    hints = {name: hint for name, (_, hint, _) in flags.items()}
+    names = list(flags)
     name = data.draw(st.sampled_from(names), label="field")
     flag = "--" + name.replace("_", "-")
     if name == "limits":

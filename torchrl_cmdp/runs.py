@@ -1,8 +1,7 @@
-"""Run folders for recipes: typed config → CLI, ``config.json`` with metadata, a metrics table.
+"""Run folders for recipes: ``config.json`` with metadata, a metrics table, budgets, signals.
 
-* :func:`parse_config` builds an ``argparse`` CLI from a config dataclass (one flag per field,
-  its docstring as help), applies a named preset, then the flags given; ``--resume RUN_DIR``
-  reloads the run's own ``config.json`` instead.
+* :func:`parse_config` / :func:`load_config` (typed config ↔ CLI and ``config.json``) live in
+  :mod:`torchrl_cmdp.configs` and are re-exported here.
 * :class:`RunFolder` creates ``<output_dir>/<name>_<date>/`` with ``config.json`` (the config,
   the seed, package versions, git commit, command line) or reopens one for a resume.
 * :class:`MetricsLog` keeps one row per iteration in ``metrics.csv`` (rewritten atomically, so a
@@ -26,8 +25,6 @@ Example:
 
 from __future__ import annotations
 
-import argparse
-import ast
 import csv
 import dataclasses
 import importlib.util
@@ -39,13 +36,22 @@ import signal
 import sys
 import threading
 import time
-import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from torchrl_cmdp.checkpoint import run_metadata
+from torchrl_cmdp.configs import (
+    OneLineArgumentParser,
+    check_fields,
+    config_flags,
+    field_docs,
+    load_config,
+    parse_config,
+    replace_fields,
+    run_field_rules,
+)
 
 __all__ = [
     "Budget",
@@ -56,218 +62,13 @@ __all__ = [
     "RunFolder",
     "RunLockedError",
     "check_fields",
+    "config_flags",
     "field_docs",
     "load_config",
     "parse_config",
+    "replace_fields",
+    "run_field_rules",
 ]
-
-
-def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass (``field: T = v`` then ``\"\"\"doc\"\"\"``)."""
-    import inspect
-
-    try:
-        tree = ast.parse(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {}
-    body = tree.body[0].body
-    docs = {}
-    for a, b in zip(body, body[1:]):
-        if (
-            isinstance(a, ast.AnnAssign)
-            and isinstance(a.target, ast.Name)
-            and isinstance(b, ast.Expr)
-            and isinstance(getattr(b, "value", None), ast.Constant)
-            and isinstance(b.value.value, str)
-        ):
-            docs[a.target.id] = " ".join(b.value.value.split())
-    return docs
-
-
-class OneLineArgumentParser(argparse.ArgumentParser):
-    """``argparse`` whose errors are one line (``error: argument --x: …``), without the usage
-    block, raised as ``SystemExit`` with that line."""
-
-    def error(self, message: str) -> typing.NoReturn:
-        raise SystemExit(f"error: {message}")
-
-
-def check_fields(config, rules: Mapping[str, tuple[type, Any, str]]) -> None:
-    """Raises ``ValueError("<Class>.<field>: <allowed>, got <value>")`` for the first field of
-    ``config`` whose value is not of its kind (``bool``, ``int``, ``float`` — finite —, ``str``,
-    or a ``tuple``) or fails its predicate. ``rules``: field → ``(kind, predicate | None,
-    allowed range in words)``."""
-    cls = type(config).__name__
-    for name, (kind, ok, allowed) in rules.items():
-        v = getattr(config, name)
-        if kind is bool:
-            typed = isinstance(v, bool)
-        elif kind is int:
-            typed = isinstance(v, int) and not isinstance(v, bool)
-        elif kind is float:
-            typed = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-        else:
-            typed = isinstance(v, kind)
-        if not typed or (ok is not None and not ok(v)):
-            raise ValueError(f"{cls}.{name}: {allowed}, got {v!r}")
-
-
-def run_field_rules(config) -> dict[str, tuple[type, Any, str]]:
-    """:func:`check_fields` rules of the fields every recipe config shares (those it has): seed,
-    budgets, run folder, checkpoints, threads, video."""
-    one = (lambda v: v >= 1, "must be an integer ≥ 1")
-    rules: dict[str, tuple[type, Any, str]] = {
-        "seed": (int, lambda v: 0 <= v < 2**32, "must be an integer in [0, 2**32)"),
-        "budget_minutes": (float, lambda v: v >= 0, "must be ≥ 0 (0 = no limit)"),
-        "budget_steps": (int, lambda v: v >= 0, "must be an integer ≥ 0 (0 = no limit)"),
-        "num_envs": (int, *one),
-        "steps_per_iteration": (int, *one),
-        "checkpoint_every": (int, *one),
-        "update_threads": (int, *one),
-        "eval_envs": (int, *one),
-        "eval_seconds": (float, lambda v: v > 0, "must be > 0"),
-        "video": (bool, None, "must be true or false"),
-        "output_dir": (str, bool, "must be a folder name"),
-        "run_name": (
-            str,
-            lambda v: "/" not in v and v not in (".", ".."),
-            "must be a folder name without '/'",
-        ),
-    }
-    rules = {k: r for k, r in rules.items() if hasattr(config, k)}
-    check_budget = hasattr(config, "budget_minutes") and hasattr(config, "budget_steps")
-    if check_budget and config.budget_minutes == 0 and config.budget_steps == 0:
-        rules["budget_minutes"] = (float, lambda v: False,
-                                   "and budget_steps are both 0; give one of them > 0")  # fmt: skip
-    return rules
-
-
-def _optional(parse):
-    """An argparse type for an optional field: ``none`` (any case) → None, else ``parse``."""
-
-    def parse_optional(text: str):
-        return None if text.strip().lower() == "none" else parse(text)
-
-    parse_optional.__name__ = getattr(parse, "__name__", "value")  # argparse's error names it
-    return parse_optional
-
-
-def _parse_bool(text: str) -> bool:
-    low = text.strip().lower()
-    if low in ("1", "true", "yes", "on"):
-        return True
-    if low in ("0", "false", "no", "off"):
-        return False
-    raise ValueError(f"expected true/false, got {text!r}")
-
-
-_parse_bool.__name__ = "bool"  # argparse names the type in its error: "invalid bool value"
-
-
-def _parse_limit(text: str) -> tuple[str, float]:
-    name, sep, value = text.partition("=")
-    if not sep or not name:
-        raise ValueError(f"expected NAME=VALUE, got {text!r}")
-    return name.strip(), float(value)
-
-
-def parse_config(
-    cls,
-    presets: Mapping[str, Mapping[str, Any]],
-    argv: Sequence[str] | None = None,
-    *,
-    description: str | None = None,
-):
-    """``(config, resume_dir | None)`` from the command line.
-
-    Precedence: dataclass defaults < ``--preset`` < explicit flags. A ``dict[str, float]`` field
-    named ``limits`` is set with repeated ``--limit NAME=VALUE``; tuple fields take several values.
-    With ``--resume RUN_DIR`` the run's saved config is used and other flags are refused (a
-    resumed run must be the same run). A config class with a ``validate()`` method is validated;
-    a ``ValueError`` it raises exits with that one line.
-    """
-
-    hints = typing.get_type_hints(cls)
-    docs = field_docs(cls)
-
-    parser = OneLineArgumentParser(
-        description=(description or "").split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    parser.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue a killed run")
-    defaults = cls()
-    for f in dataclasses.fields(cls):
-        hint, flag = hints[f.name], "--" + f.name.replace("_", "-")
-        origin = typing.get_origin(hint)
-        default = getattr(defaults, f.name)
-        text = f"{docs.get(f.name, '')} (default: {default})"
-        # argparse %-formats help strings: a literal "%" in a docstring would break --help
-        kw: dict[str, Any] = dict(default=argparse.SUPPRESS, help=text.replace("%", "%%"))
-        if f.name == "preset":
-            kw["choices"] = list(presets)
-        if origin is dict:
-            parser.add_argument(
-                "--limit",
-                dest=f.name,
-                action="append",
-                type=_parse_limit,
-                metavar="NAME=VALUE",
-                **kw,
-            )
-            continue
-        args = typing.get_args(hint)
-        if origin in (typing.Union, types.UnionType) and type(None) in args:
-            # ``float | None``: a value, or "none" for None
-            inner = next(a for a in args if a is not type(None))
-            kw.update(type=_optional(inner), metavar=f"{inner.__name__.upper()}|none")
-        elif origin is tuple:
-            kw.update(type=args[0], nargs="+")
-        elif hint is bool:
-            kw.update(type=_parse_bool, metavar="BOOL")
-        else:
-            kw.update(type=hint)
-        parser.add_argument(flag, **kw)
-    ns = vars(parser.parse_args(argv))
-    resume = ns.pop("resume")
-    if resume is not None:
-        if ns:
-            parser.error(
-                f"--resume takes no other flags (got {sorted(ns)}); the run keeps its config."
-            )
-        return load_config(cls, resume), Path(resume)
-    preset = ns.get("preset", defaults.preset if hasattr(defaults, "preset") else "default")
-    if preset not in presets:
-        parser.error(f"--preset must be one of {sorted(presets)}, got {preset!r}")
-    values = {**presets[preset], **ns}
-    if "limits" in values and isinstance(values["limits"], list):
-        values["limits"] = dict(values["limits"])
-    for k, v in list(values.items()):
-        if typing.get_origin(hints[k]) is tuple:
-            values[k] = tuple(v)
-    config = dataclasses.replace(defaults, **values)
-    if hasattr(config, "validate"):  # one line naming the field, no traceback
-        try:
-            config.validate()
-        except ValueError as err:
-            raise SystemExit(f"error: {err}") from None
-    return config, None
-
-
-def load_config(cls, run_dir: str | Path) -> Any:
-    """The ``cls`` config saved in ``run_dir/config.json`` (JSON lists back to tuples).
-
-    A field the run's config lacks (added after the run was made) takes the value in
-    ``cls.LEGACY_DEFAULTS`` when the class names one — the value that reproduces how older runs
-    behaved — else the current default; keys the class no longer has are ignored.
-    """
-    hints = typing.get_type_hints(cls)
-    saved = json.loads((Path(run_dir) / "config.json").read_text())["config"]
-    known = {f.name for f in dataclasses.fields(cls)}
-    values = {k: v for k, v in getattr(cls, "LEGACY_DEFAULTS", {}).items() if k not in saved}
-    for k, v in saved.items():
-        if k in known:
-            values[k] = tuple(v) if typing.get_origin(hints[k]) is tuple else v
-    return cls(**values)
 
 
 class Budget:
