@@ -11,6 +11,7 @@ from torchrl_cmdp.modules import (
     count_parameters,
     make_gaussian_actor,
     matched_separate_width,
+    update_running_normalizers,
 )
 
 
@@ -165,3 +166,47 @@ def test_set_std_sets_every_dimension_and_refuses_values_below_the_floor():
     torch.testing.assert_close(actor(td.clone())["scale"], torch.full((4, 2), 0.05))
     with pytest.raises(ValueError, match="set_std.*min_std"):
         head.set_std(0.04)
+
+
+@pytest.mark.parametrize("normalize_inputs", [False, True])
+def test_cost_critic_loads_a_changed_constraint_set_by_name(normalize_inputs):
+    """Added, removed and reordered constraints: the backbone and every kept head are the saved
+    ones bit for bit, a new head is this critic's own fresh row, a removed one is gone."""
+    torch.manual_seed(0)
+    kw = dict(in_features=5, num_cells=[16, 8], normalize_inputs=normalize_inputs)
+    old = MultiHeadCostValue(["x"], num_costs=3, **kw)
+    if normalize_inputs:  # a normaliser with statistics, not its initial identity
+        update_running_normalizers(old, x=torch.randn(64, 5) * 3 + 1)
+    new = MultiHeadCostValue(["x"], num_costs=3, **kw)
+    fresh = {k: v.clone() for k, v in new.state_dict().items()}
+    added = new.load_state_dict_by_name(old.state_dict(), ["a", "b", "c"], ["c", "new", "a"])
+    assert added == ["new"]
+    saved, got = old.state_dict(), new.state_dict()
+    for key in saved:
+        if key.endswith(("heads.weight", "heads.bias")):
+            assert torch.equal(got[key][0], saved[key][2]) and torch.equal(
+                got[key][2], saved[key][0]
+            )
+            assert torch.equal(got[key][1], fresh[key][1])  # the new head: untouched
+        else:
+            assert torch.equal(got[key], saved[key]), key
+    x = TensorDict({"x": torch.randn(7, 5)}, [7])
+    v_old, v_new = old(x.clone())["cost_value"], new(x.clone())["cost_value"]
+    assert torch.equal(v_new[:, [2, 0]], v_old[:, [0, 2]])  # "b" was removed
+
+
+def test_cost_critic_by_name_refuses_what_does_not_fit():
+    a = MultiHeadCostValue(["x"], num_costs=2, in_features=3, num_cells=[4])
+    b = MultiHeadCostValue(["x"], num_costs=2, in_features=3, num_cells=[4])
+    with pytest.raises(
+        ValueError, match=r"^MultiHeadCostValue\.load_state_dict_by_name: 3 names for 2 heads$"
+    ):
+        b.load_state_dict_by_name(a.state_dict(), ["p", "q"], ["p", "q", "r"])
+    with pytest.raises(ValueError, match=r"repeated entries in saved_names \['p', 'p'\]$"):
+        b.load_state_dict_by_name(a.state_dict(), ["p", "p"], ["p", "q"])
+    with pytest.raises(ValueError, match=r"the saved critic has 2 heads, saved_names has 3$"):
+        b.load_state_dict_by_name(a.state_dict(), ["p", "q", "r"], ["p", "q"])
+    normed = MultiHeadCostValue(["x"], num_costs=2, in_features=3, num_cells=[4],
+                                normalize_inputs=True)  # fmt: skip
+    with pytest.raises(KeyError, match="lacks or the other way round"):
+        b.load_state_dict_by_name(normed.state_dict(), ["p", "q"], ["p", "q"])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -137,6 +137,67 @@ class MultiHeadCostValue(TensorDictModule):
             net = NormalizedInputs(net, width)
         super().__init__(net, in_keys=in_keys, out_keys=[out_key])
         self.num_costs = num_costs
+
+    def load_state_dict_by_name(
+        self,
+        state_dict: Mapping[str, torch.Tensor],
+        saved_names: Sequence[str],
+        names: Sequence[str],
+    ) -> list[str]:
+        """Loads a critic saved for the constraints ``saved_names`` into this one, whose K heads
+        are for ``names`` (a changed constraint set: added, removed or reordered constraints).
+
+        The backbone (and input normaliser) load as saved; head k takes the saved row of
+        ``names[k]`` where the saved critic had that constraint, else keeps this critic's own
+        (fresh) row; saved heads of constraints not in ``names`` are dropped. Returns the names
+        whose heads are fresh — they predict nothing yet and should be fitted before their
+        advantages are used.
+
+        Example:
+            >>> from tensordict import TensorDict
+            >>> old = MultiHeadCostValue(["x"], num_costs=2, in_features=3, num_cells=[8])
+            >>> new = MultiHeadCostValue(["x"], num_costs=3, in_features=3, num_cells=[8])
+            >>> new.load_state_dict_by_name(old.state_dict(), ["gait", "slip"],
+            ...                             ["slip", "height", "gait"])
+            ['height']
+            >>> td = TensorDict({"x": torch.randn(4, 3)}, [4])
+            >>> bool((new(td.clone())["cost_value"][:, [2, 0]] == old(td)["cost_value"]).all())
+            True
+        """
+        names, saved_names = list(names), list(saved_names)
+        if len(names) != self.num_costs:
+            raise ValueError(
+                f"MultiHeadCostValue.load_state_dict_by_name: {len(names)} names for "
+                f"{self.num_costs} heads"
+            )
+        for which, ns in (("names", names), ("saved_names", saved_names)):
+            if len(set(ns)) != len(ns):
+                raise ValueError(
+                    f"MultiHeadCostValue.load_state_dict_by_name: repeated entries in {which} {ns}"
+                )
+        own = self.state_dict()
+        if set(state_dict) != set(own):
+            raise KeyError(
+                "MultiHeadCostValue.load_state_dict_by_name: the saved critic has parameters "
+                f"{sorted(set(state_dict) ^ set(own))} that this one lacks or the other way round"
+            )
+        out = {}
+        for key, saved in state_dict.items():
+            if key.rsplit(".", 2)[-2:] in (["heads", "weight"], ["heads", "bias"]):
+                if saved.shape[0] != len(saved_names):
+                    raise ValueError(
+                        f"MultiHeadCostValue.load_state_dict_by_name: the saved critic has "
+                        f"{saved.shape[0]} heads, saved_names has {len(saved_names)}"
+                    )
+                rows = own[key].clone()
+                for k, name in enumerate(names):
+                    if name in saved_names:
+                        rows[k] = saved[saved_names.index(name)]
+                out[key] = rows
+            else:
+                out[key] = saved
+        self.load_state_dict(out)
+        return [n for n in names if n not in saved_names]
 
 
 class SeparateCostValues(TensorDictModule):
