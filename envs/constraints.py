@@ -150,12 +150,22 @@ class PaperCostTransform(CostTransform):
         from envs._cost_kernel import paper_costs
 
         terms = paper_cost_terms(core)
-        super().__init__(constraints, terms)
+        unknown = [n for n in constraints.names if n not in ENV_CONSTRAINTS]
+        if unknown:
+            raise ValueError(
+                f"PaperCostTransform: no env-measured cost for {unknown}; the env measures "
+                f"{list(ENV_CONSTRAINTS)}"
+            )
+        by_name = dict(zip(ENV_CONSTRAINTS, terms))
+        super().__init__(constraints, {n: by_name[n] for n in constraints.names})
         self.fused = bool(fused)
         self._kernel = paper_costs
-        if [k[-1] for k in self.in_keys] != list(_KERNEL_SIGNALS):
+        # the kernel computes all 10 costs; a subset of the constraints takes its columns
+        self._columns = [ENV_CONSTRAINTS.index(n) for n in constraints.names]
+        self._kernel_keys = list(dict.fromkeys(k for t in terms for k in t.in_keys))
+        if [k[-1] for k in self._kernel_keys] != list(_KERNEL_SIGNALS):
             raise RuntimeError(
-                f"PaperCostTransform: the terms read {self.in_keys}, the compiled pass takes "
+                f"PaperCostTransform: the terms read {self._kernel_keys}, the compiled pass takes "
                 f"{_KERNEL_SIGNALS}; update envs._cost_kernel with paper_cost_terms."
             )
         # the dtype each buffer must have for the kernel (else: the terms, with their errors)
@@ -169,7 +179,7 @@ class PaperCostTransform(CostTransform):
 
     def _fused_inputs(self, td: TensorDictBase) -> list[np.ndarray] | None:
         try:  # .numpy() refuses tensors on another device or requiring grad
-            arrays = [td.get(k).numpy() for k in self.in_keys]
+            arrays = [td.get(k).numpy() for k in self._kernel_keys]
         except (AttributeError, KeyError, RuntimeError, TypeError):
             return None  # (a missing key: the terms raise the error that names it)
         if any(a.dtype != d for a, d in zip(arrays, self._dtypes)):
@@ -180,21 +190,24 @@ class PaperCostTransform(CostTransform):
         arrays = self._fused_inputs(next_tensordict) if self.fused else None
         if arrays is None:
             return super().compute_cost(next_tensordict)
-        batch, K = next_tensordict.batch_size, len(self.terms)
+        batch, K = next_tensordict.batch_size, len(ENV_CONSTRAINTS)
         if len(batch) != 1:  # the kernel takes one batch dim
             arrays = [a.reshape(-1, *a.shape[len(batch) :]) for a in arrays]
         arrays = [a if a.flags.c_contiguous else np.ascontiguousarray(a) for a in arrays]
         out = np.empty((arrays[0].shape[0], K), dtype=np.float32)
         if not self._kernel(*arrays, *self._bounds, out):
             return super().compute_cost(next_tensordict)  # the terms' NaN policy
-        return torch.from_numpy(out).reshape(*batch, K)
+        if len(self._columns) != K:  # a subset of the 10 constraints
+            out = np.ascontiguousarray(out[:, self._columns])
+        return torch.from_numpy(out).reshape(*batch, len(self._columns))
 
 
 def paper_cost_transform(
     env, constraints: ConstraintSet | None = None, *, fused: bool = True, **limit_overrides: float
 ) -> CostTransform:
-    """``CostTransform`` with the 10 env-measured constraints for a :class:`LeggedLocomotion`
-    (a :class:`PaperCostTransform`; ``fused=False`` evaluates the terms one by one).
+    """``CostTransform`` with the env-measured constraints of ``constraints`` (all 10 by default,
+    or any subset in :data:`ENV_CONSTRAINTS` order) for a :class:`LeggedLocomotion` (a
+    :class:`PaperCostTransform`; ``fused=False`` evaluates the terms one by one).
 
     ``constraints``: the set the rest of the run uses (the loss, the critic's K, the report), so
     that one object carries the limits everywhere (its ``measured`` part is costed; policy
@@ -208,10 +221,12 @@ def paper_cost_transform(
             "paper_cost_transform: give the limits in the ConstraintSet or as overrides, not both"
         )
     measured = constraints.measured
-    if list(measured.names) != list(ENV_CONSTRAINTS):
+    if not measured.names or [n for n in ENV_CONSTRAINTS if n in measured.names] != list(
+        measured.names
+    ):
         raise ValueError(
-            f"paper_cost_transform: constraints must be the env-measured {list(ENV_CONSTRAINTS)} "
-            f"in this order, got {list(measured.names)}"
+            f"paper_cost_transform: constraints must be env-measured ones, in the order of "
+            f"{list(ENV_CONSTRAINTS)} (any non-empty subset), got {list(measured.names)}"
         )
     return PaperCostTransform(measured, core, fused=fused)
 

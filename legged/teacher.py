@@ -153,6 +153,10 @@ class TeacherConfig:
     """Hidden layers of the value and cost critics (see ``actor_cells``)."""
     latent_dim: int = 16
     """Size of the privileged encoder's latent."""
+    constraints: tuple[str, ...] = ()
+    """The run's constraints by name, any of the paper's 11 (``envs.ENV_CONSTRAINTS`` and
+    ``symmetry``; at least one env-measured); empty: all of them. With ``--init-from`` a run may
+    name other constraints than its parent: kept ones continue, new ones get fresh critic heads."""
     symmetry: bool = True
     """Add the paper's symmetry constraint (IPO methods; limit 0.1, ``--limit symmetry=…``)."""
     limits: dict[str, float] = field(default_factory=dict)
@@ -253,6 +257,17 @@ class TeacherConfig:
                 lambda v: all(isinstance(k, str) for k in v),
                 "must map names to limits",
             ),
+            "constraints": (
+                tuple,
+                lambda v: (
+                    len(set(v)) == len(v)
+                    and set(v) <= {*envs.ENV_CONSTRAINTS, "symmetry"}
+                    and any(n in envs.ENV_CONSTRAINTS for n in v) | (not v)
+                    and (self.symmetry or "symmetry" not in v)
+                ),
+                f"must be distinct names of {[*envs.ENV_CONSTRAINTS, 'symmetry']}, at least one "
+                "env-measured (empty: all; symmetry only with --symmetry true)",
+            ),
             "eval_every_minutes": (float, nonneg[0], "must be ≥ 0 (0 = never)"),
             "probe_envs": (int, *at_least_1),
             "probe_seconds": (float, *pos),
@@ -295,6 +310,10 @@ class TeacherConfig:
             if "symmetry" in self.limits and not self.symmetry:
                 raise ValueError("symmetry: a limit is given but the constraint is off "
                                  "(--symmetry false)")  # fmt: skip
+            off = sorted(set(self.limits) - set(self.constraints)) if self.constraints else []
+            if off:
+                raise ValueError(f"{off}: a limit is given but the constraint is not among "
+                                 f"--constraints {list(self.constraints)}")  # fmt: skip
             envs.paper_constraints(self.robot, **self.limits)
         except (ValueError, TypeError, KeyError) as err:
             raise ValueError(f"TeacherConfig.limits: {str(err).strip(chr(39))}") from None
@@ -356,7 +375,8 @@ def make_constraints(cfg: TeacherConfig) -> ConstraintSet:
     false``) — built once per run and handed to the env's cost transform, the loss, the cost
     critic (its K: the 10 measured ones), evaluation and the report."""
     cs = envs.paper_constraints(cfg.robot, **cfg.limits)
-    return cs if cfg.symmetry else ConstraintSet([c for c in cs if c.name != "symmetry"])
+    keep = set(cfg.constraints or cs.names) - ({"symmetry"} if not cfg.symmetry else set())
+    return ConstraintSet([c for c in cs if c.name in keep])  # the paper's order
 
 
 def make_env(

@@ -121,6 +121,7 @@ def main(argv: list[str] | None = None) -> Path:
         cost_value.load_state_dict(ck["cost_value"])
 
     td = env.reset()
+    fresh_heads: list[str] = []  # cost-critic heads of constraints the --init-from run lacked
     if resume:
         ck = load_checkpoint(run.checkpoint, required=["iteration", "actor", "env", "carrier"])
         load_networks(ck)
@@ -144,14 +145,34 @@ def main(argv: list[str] | None = None) -> Path:
                     f"--init-from {cfg.init_from}: that run has normalize_inputs="
                     f"{source.normalize_inputs}; add --normalize-inputs {source.normalize_inputs}."
                 )
+            parent = make_constraints(source)
             try:
-                load_networks(ck)
-            except RuntimeError as err:  # other layer sizes
+                actor.load_state_dict(ck["actor"])
+                value.load_state_dict(ck["value"])
+                # by constraint name: the run may add, drop or re-limit constraints
+                fresh_heads = cost_value.load_state_dict_by_name(
+                    ck["cost_value"], parent.measured.names, constraints.measured.names
+                )
+            except (RuntimeError, KeyError, ValueError) as err:  # other layer sizes
                 raise SystemExit(
                     f"--init-from {cfg.init_from}: its networks do not fit this config "
                     f"(robot, cells, latent): {str(err).splitlines()[0]}"
                 ) from None
-            print(f"initialised from {cfg.init_from} (its iteration {ck.get('iteration')})")
+            lineage = {
+                "parent": str(cfg.init_from),
+                "parent_iteration": ck.get("iteration"),
+                "constraints_added": [n for n in constraints.names if n not in parent.names],
+                "constraints_removed": [n for n in parent.names if n not in constraints.names],
+                "limits_changed": {
+                    n: [parent[n].limit, constraints[n].limit]
+                    for n in constraints.names
+                    if n in parent.names and parent[n].limit != constraints[n].limit
+                },
+            }
+            run.record(lineage=lineage)
+            print(f"initialised from {cfg.init_from} (its iteration {ck.get('iteration')}); "
+                  f"constraints added {lineage['constraints_added']}, removed "
+                  f"{lineage['constraints_removed']}, limits changed {lineage['limits_changed']}")  # fmt: skip
         if cfg.stagger_episodes:
             core.stagger_episodes()
 
@@ -208,6 +229,12 @@ def main(argv: list[str] | None = None) -> Path:
         batch, td = collect(env, actor, td, cfg.steps_per_iteration)
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
+        if fresh_heads:  # new constraints' heads predict nothing yet: fit them on this batch
+            for _ in range(3):  # (targets bootstrap from the head itself: a few passes)
+                loss.estimate_advantages(batch)
+                fit_critics(critic_loss, critic_opt, batch, cfg)
+            tqdm.write(f"fitted the new cost-critic heads {fresh_heads} before the first update")
+            fresh_heads = []
         loss.estimate_advantages(batch)
         if cfg.normalize_values:  # towards this batch's targets; V(s) itself is unchanged
             value.module.update(batch[critic_loss.tensor_keys.value_target])

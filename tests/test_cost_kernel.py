@@ -6,6 +6,7 @@ from torchrl.envs import TransformedEnv
 
 import envs
 from envs import ENV_CONSTRAINTS, LeggedLocomotion, PaperCostTransform, paper_cost_transform
+from torchrl_cmdp import AverageConstraint, ConstraintSet
 from torchrl_cmdp.transforms import CostKeyError
 
 pytest.importorskip("numba")
@@ -90,5 +91,28 @@ def test_cost_transform_takes_the_runs_constraint_set_and_refuses_a_foreign_one(
     assert t.constraints == cs.measured and t.constraints["contact_velocity"].limit == 0.1
     with pytest.raises(ValueError, match="not both"):
         envs.paper_cost_transform(base, cs, contact_velocity=0.2)
-    with pytest.raises(ValueError, match="env-measured"):
-        envs.paper_cost_transform(base, cs[:9])  # a set without foot_height
+    reordered = ConstraintSet([cs["gait_pattern"], cs["body_contact"]])
+    with pytest.raises(
+        ValueError, match=r"in the order of .*got \['gait_pattern', 'body_contact'\]$"
+    ):
+        envs.paper_cost_transform(base, reordered)
+    with pytest.raises(ValueError, match="any non-empty subset"):
+        envs.paper_cost_transform(base, cs.policy)  # symmetry only: nothing the env measures
+    with pytest.raises(
+        ValueError, match=r"^PaperCostTransform: no env-measured cost for \['slip'\]"
+    ):
+        PaperCostTransform(ConstraintSet([AverageConstraint("slip", 0.1)]), base.core)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_a_subset_of_the_constraints_gets_its_columns_of_the_full_costs(fused):
+    base, full, nxt = _transitions("go1", steps=30)
+    names = ["joint_velocity", "gait_pattern", "foot_height"]
+    cs = envs.paper_constraints("go1")
+    sub = envs.paper_cost_transform(base, ConstraintSet([cs[n] for n in names]), fused=fused)
+    assert sub.constraints.names == names and sub.fused == fused
+    cols = [ENV_CONSTRAINTS.index(n) for n in names]
+    got = sub.compute_cost(nxt)
+    assert got.shape == (*nxt.shape, 3)
+    torch.testing.assert_close(got, nxt["cost"][..., cols], rtol=0, atol=2e-6)
+    assert (got != 0).flatten(0, 1).any(0).all()  # each column exercised

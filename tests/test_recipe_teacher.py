@@ -360,3 +360,47 @@ def test_student_sigterm_and_resume_equals_the_uninterrupted_distillation(refere
     assert f"at iteration {done} " in res.stdout, res.stdout[-2000:]
     assert len(_rows(run)) == 4
     _assert_same_metrics(tmp_path / "whole", run)
+
+
+def test_init_from_with_a_changed_constraint_set_records_the_lineage(reference_run, tmp_path):
+    """Continue the reference run (all 11) with 2 of its constraints and a tighter limit, then
+    continue that with a third constraint whose limit the policy already violates: the critic
+    gets one head per constraint, the new head is fitted before the first update, nothing turns
+    NaN, and each run's config.json says what changed."""
+    from torchrl_cmdp.checkpoint import load_checkpoint
+
+    common = ["--budget-steps", "1024", "--eval-envs", "2", "--video", "false"]
+    runs = {
+        "fewer": (reference_run, ["--constraints", "body_contact", "gait_pattern",
+                                  "--limit", "gait_pattern=0.2"]),
+        "more": (tmp_path / "fewer", ["--constraints", "body_contact", "gait_pattern",
+                                      "contact_velocity", "--limit", "gait_pattern=0.2",
+                                      "--limit", "contact_velocity=0.001"]),
+    }  # fmt: skip
+    out = {}
+    for name, (parent, extra) in runs.items():
+        res = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", name,
+                                  "--init-from", str(parent), *common, *extra), env=_env(),
+                             capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert res.returncode == 0, res.stderr[-2000:]
+        out[name] = res.stdout
+    fewer = json.loads((tmp_path / "fewer" / "config.json").read_text())["lineage"]
+    assert fewer["parent"] == str(reference_run) and fewer["constraints_added"] == []
+    assert set(fewer["constraints_removed"]) == {
+        "joint_position", "joint_velocity", "joint_torque", "com_frame", "orthogonal_velocity",
+        "contact_velocity", "foot_clearance", "foot_height", "symmetry",
+    }  # fmt: skip
+    assert fewer["limits_changed"] == {"gait_pattern": [0.25, 0.2]}
+    more = json.loads((tmp_path / "more" / "config.json").read_text())["lineage"]
+    assert more["constraints_added"] == ["contact_velocity"] and more["constraints_removed"] == []
+    assert more["limits_changed"] == {} and more["parent_iteration"] >= 1
+    assert "fitted the new cost-critic heads ['contact_velocity']" in out["more"]
+    assert "fitted the new cost-critic heads" not in out["fewer"]
+    for name, k in (("fewer", 2), ("more", 3)):
+        heads = load_checkpoint(tmp_path / name / "checkpoints" / "latest.pt")["cost_value"]
+        w = next(v for key, v in heads.items() if key.endswith("heads.weight"))
+        assert w.shape[0] == k
+        rows = _rows(tmp_path / name)
+        assert rows and all(float(r["nonfinite_updates"]) == 0 for r in rows)
+        assert all(c in rows[-1] for c in ("cost/body_contact", "cost/gait_pattern"))
+    assert float(_rows(tmp_path / "more")[-1]["cost/contact_velocity"]) > 0.001  # violated

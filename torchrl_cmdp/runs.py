@@ -171,6 +171,14 @@ class RunFolder:
         )
         return run
 
+    def record(self, **entries: Any) -> None:
+        """Adds top-level ``entries`` to ``config.json`` (atomically), e.g. a continued run's
+        ``lineage``."""
+        path = self.path / "config.json"
+        saved = json.loads(path.read_text())
+        saved.update(entries)
+        _atomic_write(path, json.dumps(saved, indent=2))
+
 
 class RunLockedError(FileExistsError):
     """Another process holds the run folder's writer lock."""
