@@ -113,7 +113,7 @@ def time_env_and_replay(
     td = run_steps(env, td, random_actions(env, 3, action_std))  # warm-up
     rollout_fn = core._rollout.rollout
     m = core.model
-    out = core._out_state.copy(), core._out_sens.copy()
+    out = core.physics.out_state.copy(), core.physics.out_sens.copy()
     env_rates, raw_rates, ratios, recorded = [], [], [], []
 
     def recording(model, datas, initial_state, ctrl, **kw):
@@ -294,7 +294,7 @@ def _replay_through_stack(env, td, actions, recorded, physics: bool) -> float:
     steps_out, resets_out, physics_in = recorded
     it_s = iter([o.clone() for o in steps_out])  # (the stack writes into them)
     it_r, it_p = iter([o.clone() for o in resets_out]), iter(physics_in)
-    out = core._out_state.copy(), core._out_sens.copy()
+    out = core.physics.out_state.copy(), core.physics.out_sens.copy()
     step_fn, reset_fn = base._step, base._reset
 
     def zero_work_step(t):
@@ -332,7 +332,7 @@ def _zero_work_env(
     recorded = _record_stack_io(env, td.clone(), actions)
     core = getattr(env, "base_env", env).core
     floor_s = _replay_through_stack(env, td, actions, recorded, physics=False)
-    out = core._out_state.copy(), core._out_sens.copy()
+    out = core.physics.out_state.copy(), core.physics.out_sens.copy()
     ratios = []
     for _ in range(rounds):
         stack_s = _replay_through_stack(env, td, actions, recorded, physics=True)

@@ -3,14 +3,16 @@
 :class:`LocomotionCore` is the one implementation of the task. The TorchRL env
 (:class:`envs.LeggedLocomotion`) and the dm_env view (:func:`envs.load`) are thin adapters over it.
 
-Physics runs through ``mujoco.rollout`` (``nthread`` threads) on a ``[N, nstate]`` array of full
-physics states; PD control happens inside MuJoCo (position actuators, ``ctrl = q_des``). Everything
-the task needs is read from sensors over the ``decimation`` substeps that ``rollout`` returns —
-base pose and velocities, foot positions/velocities/touch, and one contact sensor per non-foot
-collision geom — so there is no per-env Python loop over contacts. The arithmetic of a step after
-the physics (torques, feet, rewards, histories, o_t, p_t) runs as one compiled loop over envs
-(``envs._task_kernel``, numba) or as its vectorised numpy reference (``envs._task_numpy``),
-chosen by ``LocomotionConfig.task_kernel``; the two are tested equal step by step.
+Physics is :class:`envs.physics.LocomotionPhysics` (the MuJoCo models, ``mujoco.rollout`` on
+``nthread`` threads over a ``[N, nstate]`` array of full physics states); this class is the task:
+commands, histories, termination, rewards, signals, observations. PD control happens inside
+MuJoCo (position actuators, ``ctrl = q_des``). Everything the task needs is read from sensors
+over the ``decimation`` substeps that ``rollout`` returns — base pose and velocities, foot
+positions/velocities/touch, and one contact sensor per non-foot collision geom — so there is no
+per-env Python loop over contacts. The arithmetic of a step after the physics (torques, feet,
+rewards, histories, o_t, p_t) runs as one compiled loop over envs (``envs._task_kernel``,
+numba) or as its vectorised numpy reference (``envs._task_numpy``), chosen by
+``LocomotionConfig.task_kernel``; the two are tested equal step by step.
 """
 
 from __future__ import annotations
@@ -18,9 +20,7 @@ from __future__ import annotations
 import copy
 import math
 
-import mujoco
 import numpy as np
-from mujoco import rollout
 
 from envs import _task_kernel
 from envs._task_numpy import task_step_numpy
@@ -28,18 +28,9 @@ from envs.command_curriculum import CommandFocus
 from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
 from envs.layout import TaskLayout
 from envs.measures import command_progress, gravity_in_body
-from envs.model_index import ModelIndex
+from envs.physics import LocomotionPhysics
 from envs.randomization import Randomizer, observation_noise_scale
-from envs.robots import (
-    FLOOR_GEOM,
-    add_contact_sensors,
-    build_mjcf,
-    get_robot,
-    home_qpos,
-)
-from envs.terrain.tiles import TerrainTiles
-
-_FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
+from envs.robots import get_robot
 
 
 class LocomotionCore:
@@ -60,27 +51,13 @@ class LocomotionCore:
             )
         self.spec = get_robot(config.robot)
         N = config.num_envs
-        self.tiles = TerrainTiles(config) if config.terrain != "flat" else None
+        #: the MuJoCo side (models, rollout, sensors' addresses); the names below are its parts
+        self.physics = ph = LocomotionPhysics(config, self.spec)
+        self.tiles, self.model, self._floor, self.index = ph.tiles, ph.model, ph.floor, ph.index
+        self.nstate, self._rollout, self._datas = ph.nstate, ph.rollout, ph.datas
         self.trav_sum, self.trav_count = np.zeros(N), np.zeros(N, dtype=np.int64)
-        mj_spec = build_mjcf(
-            self.spec, timestep=config.sim_dt, floor=self.terrain is None, **config.solver
-        )
-        if self.terrain is not None:
-            # the height field takes the floor's name: friction, contact sensors and the
-            # privileged state treat it as the ground
-            self.tiles.add_to(mj_spec, name=FLOOR_GEOM, friction=config.ground_friction)
-        self._contact_geoms = add_contact_sensors(mj_spec, set(self.spec.foot_geom_names))
-        self.model = mj_spec.compile()
-        self._floor = floor = self.model.geom(FLOOR_GEOM).id
-        # Contacts take the higher-priority geom's friction: the ground decides (friction is
-        # "terrain friction" in the privileged state and for randomisation).
-        self.model.geom_priority[floor] = int(self.model.geom_priority.max()) + 1
-        self.model.geom_friction[floor, 0] = config.ground_friction
-        m, N = self.model, config.num_envs
+        m = self.model
         self.N, self.nj, self.nl = N, self.spec.n_joints, self.spec.n_legs
-        self.nstate = mujoco.mj_stateSize(m, _FULL)
-        self._rollout = rollout.Rollout(nthread=config.nthread)
-        self._datas = [mujoco.MjData(m) for _ in range(config.nthread)]
 
         # --- static quantities
         self.q_nominal = np.asarray(self.spec.nominal_pose, dtype=np.float64)
@@ -106,8 +83,6 @@ class LocomotionCore:
                 f"LocomotionConfig.phase_offsets: need {self.nl} values, got {len(offsets)}"
             )
         self.phase_offsets = np.asarray(offsets, dtype=np.float64)
-        #: named addresses in the compiled model (joints, actuators, sensors)
-        self.index = ModelIndex.build(m, self.spec, self._contact_geoms)
         self.contact_bodies = list(self.index.contact_bodies)
         #: the declared order and widths of o_t and p_t (``envs.layout``)
         self.layout = TaskLayout.build(self.nj, self.nl, self.contact_bodies,
@@ -117,21 +92,12 @@ class LocomotionCore:
         ang = np.linspace(0, 2 * np.pi, config.height_scan_points, endpoint=False)
         self._scan_offsets = config.height_scan_radius * np.stack([np.cos(ang), np.sin(ang)], -1)
 
-        # initial state template
-        d = mujoco.MjData(m)
-        d.qpos[:] = home_qpos(m)
-        mujoco.mj_forward(m, d)
-        self._home_state = np.zeros(self.nstate)
-        mujoco.mj_getState(m, d, self._home_state, _FULL)
+        self._home_state = ph.home_state
         # domain randomisation: per-env models (model-level properties) and the values applied
         self._dr = Randomizer(config.randomization, self)
         self.randomization = self._dr.nominal.copy()
-        # one model per env, as rollout's unchecked fast path takes them (shared or randomised)
-        self._models = self._dr.models if self._dr.models is not None else [self.model] * N
-        if self.tiles is not None:
-            # MuJoCo's compiler rescales an hfield's data to [0, 1]; written after compilation it
-            # keeps the asset's fixed height range (and each per-env model gets its own tile)
-            self.tiles.sync(self.model, self._dr.models, np.arange(N), self._floor)
+        ph.use_env_models(self._dr.models)
+        self._models = ph.models
         self._obs_noise = observation_noise_scale(
             config.randomization.observation_noise, self.nj, self.nl, len(self.layout.history)
         )
@@ -158,11 +124,7 @@ class LocomotionCore:
         self.instability_count = 0
         self._last_obs: dict[str, np.ndarray] | None = None
         self._last_step: dict | None = None  # reward and signals of the last step
-        # rollout's output buffers, reused every step (no per-step allocation)
-        self._out_state = np.zeros((N, config.decimation, self.nstate))
-        self._out_sens = np.zeros((N, config.decimation, m.nsensordata))
-        self._ctrl = np.zeros((N, config.decimation, m.nu))  # PD targets per substep
-        self._act_identity = bool(np.array_equal(self.index.act_order, np.arange(m.nu)))
+        self._ctrl, self._act_identity = ph.ctrl, ph.act_identity  # PD targets per substep
         # the compiled task step (numba; None: the numpy reference)
         self._compiled_task_step = (
             _task_kernel.CompiledTaskStep(self) if config.task_kernel == "numba" else None
@@ -235,11 +197,8 @@ class LocomotionCore:
         return self.tiles.spawn_xy if self.tiles is not None else None
 
     def terrain_height(self, xy: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-        """Terrain height (MuJoCo's own surface) at world points ``xy [n, ..., 2]`` of the envs
-        ``rows`` (``None``: all N, or any points when every env shares one model)."""
-        if self.terrain is None:
-            return np.zeros(xy.shape[:-1])
-        return self.tiles.height(xy, rows)
+        """:meth:`LocomotionPhysics.terrain_height`."""
+        return self.physics.terrain_height(xy, rows)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -280,7 +239,7 @@ class LocomotionCore:
             self.clearance[idx] = 0.0
             self.target_queue[idx] = q[:, None, :]
             self._dr.sample(self.randomization, idx, self.rng)  # no draw when everything is off
-            self.sensordata[idx] = self._sense(idx)
+            self.sensordata[idx] = self.physics.reset_sensors(self.state[idx], idx)
         if mask is None or self._last_obs is None:
             self._last_obs = self._observe()
         elif idx.size:
@@ -355,25 +314,6 @@ class LocomotionCore:
         if self.command_focus is not None:
             self.command[idx] = self.command_focus.sample(self.rng, self.command[idx], lo, hi)
 
-    def _sense(self, idx: np.ndarray) -> np.ndarray:
-        """Sensor readings of the freshly reset states ``idx``.
-
-        A reset state is at rest (q̇ = 0) and no contact force has acted yet, so only the
-        position-stage sensors are computed (kinematics + collision, no constraint solve); the
-        velocity/force sensors read 0.
-        """
-        d = self._datas[0]
-        out = np.zeros((idx.size, self.model.nsensordata))
-        models = self._dr.models
-        for k, i in enumerate(idx):
-            m = self.model if models is None else models[i]
-            mujoco.mj_setState(m, d, self.state[i], _FULL)
-            d.sensordata[:] = 0.0
-            mujoco.mj_fwdPosition(m, d)
-            mujoco.mj_sensorPos(m, d)
-            out[k] = d.sensordata
-        return out
-
     # ------------------------------------------------------------------ step
     def _prepare_controls(self, actions: np.ndarray):
         """``(a, q_des, applied, t_prev, bad_before, any_bad)``: the clipped actions (NaN → the
@@ -427,9 +367,10 @@ class LocomotionCore:
         # the PD law of substep 0 acts on this state; self.state is rebound (not written) below,
         # so this array stays as it is
         start_state = self.state
-        states, sens = self._physics(self.state, self._ctrl)
+        states, sens = self.physics.step(self.state, self._ctrl)
         new_state = states[:, -1]
-        instab = self._blowups(states, sens, t_prev + cfg.decimation * cfg.sim_dt, bad_before)
+        instab = self.physics.blowups(states, sens, t_prev + cfg.decimation * cfg.sim_dt,
+                                      bad_before, compiled=self.use_task_kernel)  # fmt: skip
         blown = bool(instab.any())  # rare: the fix-ups below run only then
         if blown:
             states = np.nan_to_num(states, nan=0.0, posinf=0.0, neginf=0.0)
@@ -472,40 +413,6 @@ class LocomotionCore:
         out["signals"]["instability"] = instab[:, None]
         self._last_obs = {"observation": out["observation"], "privileged": out["privileged"]}
         return out
-
-    def _blowups(self, states, sens, t_expected, bad_before) -> np.ndarray:
-        """Envs whose step blew up (or whose state was already bad): a non-finite value, a joint
-        faster than ``max_joint_velocity``, or a clock that did not advance (MuJoCo resets a data
-        on a bad-QACC warning). Compiled with the task step, numpy with its reference."""
-        m, vmax = self.model, self.cfg.max_joint_velocity
-        if self._compiled_task_step is not None:
-            instab = bad_before.copy()
-            _task_kernel.blowups(states, sens, t_expected, 1 + m.nq, m.nv, vmax, instab)
-            return instab
-        qvel = states[:, -1, 1 + m.nq : 1 + m.nq + m.nv]
-        return (
-            bad_before
-            | ~np.isfinite(states).all((1, 2))
-            | ~np.isfinite(sens).all((1, 2))
-            | (np.abs(qvel) > vmax).any(1)
-            | (np.abs(states[:, -1, 0] - t_expected) > 1e-6)
-        )
-
-    def _physics(self, state: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``decimation`` MuJoCo steps of every env from ``state`` [N, nstate] with the PD targets
-        ``ctrl`` [N, decimation, nu]: the states and sensor readings after each substep (views of
-        buffers reused every step). The arrays are built to ``rollout``'s layout here, so its
-        per-call checks are skipped."""
-        return self._rollout.rollout(
-            self._models,
-            self._datas,
-            np.ascontiguousarray(state),
-            ctrl,
-            skip_checks=True,
-            nstep=self.cfg.decimation,
-            state=self._out_state,
-            sensordata=self._out_sens,
-        )
 
     @property
     def use_task_kernel(self) -> bool:

@@ -158,7 +158,7 @@ def test_mirrored_physical_state_gives_mirrored_observation():
     core.state[0, 1 + core.index.qpos_adr] = q
     core.state[1, 1 + core.index.qpos_adr] = qm
     core.command[:] = [[0.5, 0.3, 0.2], [0.5, -0.3, -0.2]]
-    core.sensordata = core._sense(np.arange(2))
+    core.sensordata = core.physics.reset_sensors(core.state[:2], np.arange(2))
     o = torch.as_tensor(core._observe()["observation"], dtype=torch.float32)
     mirrored = mirror_state.observation(o[:1])
     # Everything but the phase clock matches the physically mirrored robot; the clock is the
@@ -179,7 +179,7 @@ def test_mirrored_tilted_moving_robot_gives_mirrored_observation_and_privileged(
     # (a pseudo-vector), joints by Ψ_a. Ψ_s of env 0's o_t and p_t must be env 1's.
     import mujoco
 
-    from envs.core import _FULL
+    from envs.physics import FULL_STATE as _FULL
 
     core = _core(init_noise=0.0, num_envs=2)
     core.reset()
@@ -349,7 +349,8 @@ def test_blow_up_detection_flags_each_cause_alone(kernel):
     states[3, -1, 1 + m.nq + m.nv - 1] = 2 * core.cfg.max_joint_velocity  # the last dof
     states[4, -1, 0] = 0.0
     bad_before = np.array([False] * 5 + [True])
-    flagged = core._blowups(states, sens, t_expected, bad_before)
+    flagged = core.physics.blowups(states, sens, t_expected, bad_before,
+                                   compiled=core.use_task_kernel)  # fmt: skip
     assert flagged.tolist() == [False, True, True, True, True, True]
     assert not bad_before[:5].any()  # the caller's mask is not written
 
