@@ -37,6 +37,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp  
 
 from envs.command_response import base_velocity_from_states  # noqa: E402
 from envs.constraints import ENV_CONSTRAINTS  # noqa: E402
+from envs.rewards import BUILTIN_REWARDS  # noqa: E402
 
 ROLES = {"abduction": 0, "hip": 1, "knee": 2}
 #: (name, command, joint role, amplitude in action units, phase shift in rad)
@@ -48,7 +49,7 @@ CASES = [
     *[(f"v_y 0.5 + abduction {a:+g} cos", (0, 0.5, 0), "abduction", a, 0.0) for a in (0.5, -0.5, 1.0, -1.0)],
     *[(f"v_y 0.5 + abduction {a:+g} sin", (0, 0.5, 0), "abduction", a, np.pi / 2) for a in (1.0, -1.0)],
 ]  # fmt: skip
-REWARDS = ("tracking", "torque", "smoothness")
+REWARDS = BUILTIN_REWARDS
 
 
 def run_cases(run_dir: Path, n: int, seconds: float, settle: float) -> list[dict]:

@@ -26,10 +26,12 @@ from envs.dm_env_view import TASKS, LocomotionDMEnv, load
 from envs.layout import TaskLayout, task_layout
 from envs.locomotion import LeggedLocomotion
 from envs.randomization import DomainRandomization
+from envs.rewards import BUILTIN_REWARDS, register_reward, reward_term_names
 from envs.robots import *  # noqa: F401,F403  (RobotSpec, built-in robots, MJCF builders)
 from envs.robots import __all__ as _robots_all
 
 __all__ = [
+    "BUILTIN_REWARDS",
     "CommandFocus",
     "DomainRandomization",
     "ENV_CONSTRAINTS",
@@ -47,6 +49,8 @@ __all__ = [
     "paper_cost_terms",
     "paper_cost_transform",
     "paper_policy_costs",
+    "register_reward",
+    "reward_term_names",
     "symmetry_cost",
     "task_layout",
     *_robots_all,

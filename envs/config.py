@@ -92,6 +92,9 @@ class LocomotionConfig:
     k_c = ``k_tracking``); None: k_c = ``k_tracking`` throughout."""
     k_smoothness: float = 0.06
     """k_s."""
+    extra_rewards: dict[str, float] = field(default_factory=dict)
+    """Registered reward terms (``envs.register_reward``) added to r_t, name → scale
+    (``--extra-rewards NAME=SCALE``); empty: the paper's three terms only."""
     torque_scale: float = 1.0
     """s_τ in k_τ = s_τ·k̂_τ·m̄/m."""
     k_torque: float | None = None
@@ -161,6 +164,7 @@ class LocomotionConfig:
     def validate(self) -> LocomotionConfig:
         """Refuses values of the wrong kind or outside their range with a ``ValueError``
         ``"LocomotionConfig.<field>: <allowed>, got <value>"``."""
+        from envs.rewards import registered_rewards
         from envs.robots import ROBOTS
         from envs.terrain import TERRAINS
         from torchrl_cmdp.runs import check_fields
@@ -222,6 +226,12 @@ class LocomotionConfig:
             ),
             "k_tracking_end": optional(number(0, open_lo=False)),
             "k_smoothness": number(0, open_lo=False),
+            "extra_rewards": (
+                dict,
+                lambda v: all(k in registered_rewards() and finite(s) for k, s in v.items()),
+                f"must map registered reward terms {list(registered_rewards())} "
+                "(envs.register_reward) to finite scales",
+            ),
             "torque_scale": number(0, open_lo=False),
             "k_torque": optional(number(0, open_lo=False)),
             "fall_height_ratio": number(0, 1),

@@ -30,6 +30,7 @@ from envs.layout import TaskLayout
 from envs.measures import command_progress, gravity_in_body
 from envs.physics import LocomotionPhysics
 from envs.randomization import Randomizer, observation_noise_scale
+from envs.rewards import add_extra_rewards
 from envs.robots import get_robot
 
 
@@ -381,6 +382,8 @@ class LocomotionCore:
         self.sensordata = sens[:, -1].copy()
 
         out = self._task_step(q_des, a, start_state, states, sens, applied)
+        if cfg.extra_rewards:  # registered terms, from this step's signals (envs.rewards)
+            add_extra_rewards(out, cfg)
         out["instability"] = instab
         if blown:
             out["terminated"] = out["terminated"] & ~instab

@@ -19,6 +19,7 @@ from tensordict import TensorDict
 from envs.config import LocomotionConfig
 from envs.constraints import paper_constraints, paper_cost_terms
 from envs.core import LocomotionCore
+from envs.rewards import reward_term_names
 from torchrl_cmdp.transforms import CostTransform
 
 __all__ = ["TASKS", "load", "LocomotionDMEnv"]
@@ -55,7 +56,7 @@ class LocomotionDMEnv(dm_env.Environment):
     def reset(self) -> dm_env.TimeStep:
         self._reset_next = False
         obs = self.core.reset()
-        terms = {k: np.zeros(1) for k in ("tracking", "torque", "smoothness")}
+        terms = {k: np.zeros(1) for k in reward_term_names(self.core.cfg)}
         return dm_env.restart(self._observation(obs, terms, self._zero_costs))
 
     def step(self, action) -> dm_env.TimeStep:
@@ -83,7 +84,7 @@ class LocomotionDMEnv(dm_env.Environment):
             "privileged": specs.Array((c.priv_dim,), np.float32, "privileged"),
             "costs": specs.Array((len(self.constraints),), np.float32, "costs"),
         }
-        for k in ("tracking", "torque", "smoothness"):
+        for k in reward_term_names(c.cfg):
             out[f"reward_{k}"] = specs.Array((), np.float32, f"reward_{k}")
         return out
 

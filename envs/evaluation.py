@@ -37,6 +37,7 @@ from envs.config import LocomotionConfig
 from envs.constraints import paper_constraints, paper_cost_transform
 from envs.locomotion import LeggedLocomotion
 from envs.measures import command_progress
+from envs.rewards import reward_term_names
 from torchrl_cmdp import ConstraintSet
 
 __all__ = [
@@ -89,7 +90,7 @@ def summarize_rollout(
     out.update(tracking_error_parts(nxt["signals"]))
     cost = nxt["cost"].reshape(-1, len(constraint_names)).mean(0)
     out.update({f"cost/{n}": float(c) for n, c in zip(constraint_names, cost.tolist())})
-    for k in ("tracking", "torque", "smoothness"):
+    for k in reward_term_names(cfg):
         out[f"reward/{k}"] = float(nxt["reward_terms", k].mean())
     out["torque_sq"] = float(-nxt["reward_terms", "torque"].mean() / core.k_torque)
     out["smoothness"] = float(-nxt["reward_terms", "smoothness"].mean() / cfg.k_smoothness)

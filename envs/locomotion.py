@@ -12,10 +12,9 @@ from torchrl.envs import EnvBase
 
 from envs.config import LocomotionConfig
 from envs.core import LocomotionCore
+from envs.rewards import reward_term_names
 
 __all__ = ["LeggedLocomotion"]
-
-_REWARD_TERMS = ("tracking", "torque", "smoothness")
 
 
 class LeggedLocomotion(EnvBase):
@@ -102,7 +101,9 @@ class LeggedLocomotion(EnvBase):
         self.reward_spec = Composite(
             reward=Unbounded(shape=(N, 1), dtype=torch.float32),
             signals=signals,
-            reward_terms=Composite({k: Unbounded(shape=(N, 1)) for k in _REWARD_TERMS}, shape=(N,)),
+            reward_terms=Composite(
+                {k: Unbounded(shape=(N, 1)) for k in reward_term_names(self.config)}, shape=(N,)
+            ),
             shape=(N,),
         )
         self.done_spec = Composite(

@@ -141,7 +141,8 @@ def plot_run(
         paths.append(save(fig, ax, "curriculum.png"))
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
-    for k in ("tracking", "torque", "smoothness"):
+    terms = dict.fromkeys(k.split("/", 1)[1] for r in rows for k in r if k.startswith("reward/"))
+    for k in terms:  # the built-in three and any registered term the run had
         ax.plot(*series(f"reward/{k}"), label=k)
     ax.set(xlabel="wall time (min)", ylabel="reward term per step", title="reward terms")
     paths.append(save(fig, ax, "reward_terms.png"))

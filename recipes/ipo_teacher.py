@@ -37,6 +37,7 @@ from tqdm import tqdm  # noqa: E402
 from envs.command_response import command_response, command_response_table  # noqa: E402
 from envs.evaluation import evaluate_policy, tracking_error_parts  # noqa: E402
 from envs.report import constraint_line, write_report  # noqa: E402
+from envs.rewards import reward_term_names  # noqa: E402
 from legged.teacher import (  # noqa: E402
     PRESETS,
     TeacherConfig,
@@ -281,7 +282,7 @@ def main(argv: list[str] | None = None) -> Path:
             **tracking_error_parts(nxt["signals"]),
             **{
                 f"reward/{k}": float(nxt["reward_terms", k].mean())
-                for k in ("tracking", "torque", "smoothness")
+                for k in reward_term_names(core.cfg)
             },
             **{f"cost/{n}": c for n, c in zip(constraints.measured.names, cost.tolist())},
             "action_std": float(batch["scale"].mean()),

@@ -35,6 +35,7 @@ from torchrl.modules import set_recurrent_mode  # noqa: E402
 import envs  # noqa: E402
 from envs.evaluation import evaluate_policy  # noqa: E402
 from envs.report import write_report  # noqa: E402
+from envs.rewards import reward_term_names  # noqa: E402
 from legged.student import (  # noqa: E402
     PRESETS,
     RecurrentPolicy,
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> Path:
             "loss/action": float(a_loss), "loss/latent": float(l_loss),
             "reward": float(nxt["reward"].mean()),
             "tracking_error": float(nxt["signals", "tracking_error"].mean()),
-            **{f"reward/{k}": float(nxt["reward_terms", k].mean()) for k in ("tracking", "torque", "smoothness")},
+            **{f"reward/{k}": float(nxt["reward_terms", k].mean()) for k in reward_term_names(base.core.cfg)},
             **{f"cost/{n}": c for n, c in zip(constraints.names, cost.tolist())},
             "falls": float(nxt["terminated"].sum()),
             "nonfinite_updates": guard.total,

@@ -158,9 +158,9 @@ _SCALARS = (int, float, str, bool)
 
 def _flag_type(hint) -> bool:
     """Whether a field of this type gets a flag: a scalar, ``X | None`` of a scalar, a tuple of
-    scalars (``nargs``) or a ``dict`` (the ``limits`` field's repeated ``--limit``)."""
+    scalars (``nargs``) or a ``dict[str, float]`` (repeated ``--name KEY=VALUE``)."""
     origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if hint in _SCALARS or origin is dict:
+    if hint in _SCALARS or (origin is dict and typing.get_args(hint)[1:] == (float,)):
         return True
     if origin in (typing.Union, types.UnionType):
         return all(a in _SCALARS or a is type(None) for a in args)
@@ -244,7 +244,8 @@ def parse_config(
     """``(config, resume_dir | None)`` from the command line.
 
     Precedence: dataclass defaults < ``--preset`` < explicit flags. A ``dict[str, float]`` field
-    named ``limits`` is set with repeated ``--limit NAME=VALUE``; tuple fields take several values;
+    named ``limits`` is set with repeated ``--limit NAME=VALUE`` (any other ``dict[str, float]``
+    field ``--field-name KEY=VALUE``); tuple fields take several values;
     a nested config dataclass's fields are flags of their own flat names (:func:`config_flags`).
     With ``--resume RUN_DIR`` the run's saved config is used and other flags are refused (a
     resumed run must be the same run). A config class with a ``validate()`` method is validated;
@@ -269,7 +270,7 @@ def parse_config(
             kw["choices"] = list(presets)
         if origin is dict:
             parser.add_argument(
-                "--limit",
+                "--limit" if name == "limits" else flag,
                 dest=name,
                 action="append",
                 type=_parse_limit,
@@ -301,8 +302,9 @@ def parse_config(
     if preset not in presets:
         parser.error(f"--preset must be one of {sorted(presets)}, got {preset!r}")
     values = {**presets[preset], **ns}
-    if "limits" in values and isinstance(values["limits"], list):
-        values["limits"] = dict(values["limits"])
+    for k, v in list(values.items()):  # repeated KEY=VALUE flags
+        if typing.get_origin(flags[k][1]) is dict and isinstance(v, list):
+            values[k] = dict(v)
     for k, v in list(values.items()):
         if typing.get_origin(flags[k][1]) is tuple:
             values[k] = tuple(v)
