@@ -124,7 +124,7 @@ def killed(args, ref_wall: float) -> list[dict]:
                 proc.wait()
                 dt = time.monotonic() - t0
                 ran += dt
-                from torchrl_cmdp.checkpoint import load_checkpoint
+                from torchrl_cmdp.training.checkpoint import load_checkpoint
 
                 path = run / "checkpoints" / "latest.pt"  # none yet: the next start is afresh
                 ck = load_checkpoint(path)["iteration"] if path.exists() else 0

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from torchrl_cmdp.checkpoint import register_dataclass
+from torchrl_cmdp.training.checkpoint import register_dataclass
 
 __all__ = [
     "DomainRandomization",

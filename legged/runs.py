@@ -8,8 +8,8 @@ from pathlib import Path
 import envs
 from legged.student import StudentConfig, load_teacher, make_student
 from legged.teacher import TeacherConfig, make_agent, task_layout
-from torchrl_cmdp.checkpoint import load_checkpoint
-from torchrl_cmdp.runs import load_config
+from torchrl_cmdp.training.checkpoint import load_checkpoint
+from torchrl_cmdp.training.runs import load_config
 
 __all__ = ["load_run"]
 

@@ -16,7 +16,7 @@ import json
 import math
 from pathlib import Path
 
-from torchrl_cmdp.headless import choose_mujoco_gl
+from torchrl_cmdp.training.headless import choose_mujoco_gl
 
 choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where installed, else off
 
@@ -30,8 +30,8 @@ from envs.report import write_report  # noqa: E402
 from legged.runs import load_run  # noqa: E402
 from legged.student import RecurrentPolicy  # noqa: E402
 from legged.teacher import make_constraints  # noqa: E402
-from torchrl_cmdp.checkpoint import CheckpointError  # noqa: E402
-from torchrl_cmdp.runs import MetricsLog, OneLineArgumentParser, RunFolder  # noqa: E402
+from torchrl_cmdp.training.checkpoint import CheckpointError  # noqa: E402
+from torchrl_cmdp.training.runs import MetricsLog, OneLineArgumentParser, RunFolder  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> Path:

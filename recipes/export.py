@@ -3,7 +3,7 @@
     python recipes/export.py RUN_DIR            # → RUN_DIR/export/{teacher|student}.{pt,onnx}
 
 Both files are checked against the PyTorch module (max |Δ| ≤ 1e-5) before this returns; see
-:mod:`torchrl_cmdp.export` for the input/output layout (the student carries its GRU state).
+:mod:`torchrl_cmdp.training.export` for the input/output layout (the student carries its GRU state).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 
 from legged.runs import load_run  # noqa: E402
 from legged.teacher import task_layout  # noqa: E402
-from torchrl_cmdp.checkpoint import CheckpointError  # noqa: E402
-from torchrl_cmdp.export import StudentPolicy, TeacherPolicy, export_policy  # noqa: E402
-from torchrl_cmdp.runs import OneLineArgumentParser  # noqa: E402
+from torchrl_cmdp.training.checkpoint import CheckpointError  # noqa: E402
+from torchrl_cmdp.training.export import StudentPolicy, TeacherPolicy, export_policy  # noqa: E402
+from torchrl_cmdp.training.runs import OneLineArgumentParser  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict[str, Path]:

@@ -24,7 +24,7 @@ import json
 import time
 from pathlib import Path
 
-from torchrl_cmdp.headless import choose_mujoco_gl
+from torchrl_cmdp.training.headless import choose_mujoco_gl
 
 choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where installed, else off
 
@@ -49,10 +49,10 @@ from legged.teacher import (  # noqa: E402
     scheduled_std,
     set_rng_state,
 )
-from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.modules import update_running_normalizers  # noqa: E402
 from torchrl_cmdp.objectives import PPOLagLoss, ValueAndCostCriticLoss  # noqa: E402
-from torchrl_cmdp.runs import (  # noqa: E402
+from torchrl_cmdp.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_cmdp.training.runs import (  # noqa: E402
     Budget,
     GracefulStop,
     MetricsLog,

@@ -22,7 +22,7 @@ import json
 import time
 from pathlib import Path
 
-from torchrl_cmdp.headless import choose_mujoco_gl
+from torchrl_cmdp.training.headless import choose_mujoco_gl
 
 choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where installed, else off
 
@@ -45,8 +45,8 @@ from legged.student import (  # noqa: E402
     student_env,
 )
 from legged.teacher import make_constraints, rng_state, set_rng_state, task_layout  # noqa: E402
-from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
-from torchrl_cmdp.runs import (  # noqa: E402
+from torchrl_cmdp.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_cmdp.training.runs import (  # noqa: E402
     Budget,
     GracefulStop,
     MetricsLog,

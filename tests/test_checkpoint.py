@@ -8,8 +8,13 @@ import typing
 import pytest
 import torch
 
-from torchrl_cmdp.checkpoint import CheckpointError, load_checkpoint, run_metadata, save_checkpoint
-from torchrl_cmdp.runs import MetricsLog, RunFolder, field_docs, load_config, parse_config
+from torchrl_cmdp.training.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    run_metadata,
+    save_checkpoint,
+)
+from torchrl_cmdp.training.runs import MetricsLog, RunFolder, field_docs, load_config, parse_config
 
 
 def test_roundtrip_keeps_tensors_and_nested_state(tmp_path):
@@ -174,7 +179,7 @@ def test_metrics_log_grows_columns_and_truncates_for_resume(tmp_path):
 
 
 def test_budget_ends_at_the_first_limit_reached():
-    from torchrl_cmdp.runs import Budget
+    from torchrl_cmdp.training.runs import Budget
 
     both = Budget(minutes=1.0, steps=100)
     assert not both.reached(59.0, 99)
@@ -195,7 +200,9 @@ class _Payload:
         return (os.makedirs, (self.marker,))
 
 
-@pytest.mark.parametrize("fmt", ["torchrl_cmdp.checkpoint/2", "torchrl_cmdp.checkpoint/1"])
+@pytest.mark.parametrize(
+    "fmt", ["torchrl_cmdp.training.checkpoint/2", "torchrl_cmdp.training.checkpoint/1"]
+)
 def test_a_pickle_payload_is_refused_and_never_runs(tmp_path, fmt):
     import numpy as np
 
@@ -253,7 +260,7 @@ def test_format_2_holds_only_plain_types_and_rebuilds_numpy_tensordict_and_datac
     assert np.array_equal(back["dr"].kp, dr.kp)
     # a process that imports only the library finds the env's dataclass through the entry point
     # envs declares (no "import envs first" rule for whoever reads a run's checkpoint)
-    code = (f"from torchrl_cmdp.checkpoint import load_checkpoint; import sys; "
+    code = (f"from torchrl_cmdp.training.checkpoint import load_checkpoint; import sys; "
             f"s = load_checkpoint({str(path)!r}); "
             f"print(type(s['dr']).__name__, 'envs' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -272,10 +279,12 @@ def test_a_value_a_checkpoint_cannot_hold_is_refused_at_save_naming_the_entry(tm
 def test_a_format_1_file_loads_with_a_notice_and_upgrade_rewrites_it(tmp_path, capsys):
     import numpy as np
 
-    from torchrl_cmdp.checkpoint import FORMAT, _main
+    from torchrl_cmdp.training.checkpoint import FORMAT, _main
 
     path = tmp_path / "old.pt"
-    torch.save({"format": "torchrl_cmdp.checkpoint/1", "state": {"q": np.arange(3.0)}}, path)
+    torch.save(
+        {"format": "torchrl_cmdp.training.checkpoint/1", "state": {"q": np.arange(3.0)}}, path
+    )
     back = load_checkpoint(path)
     assert back["q"].tolist() == [0.0, 1.0, 2.0]
     err = capsys.readouterr().err
@@ -308,7 +317,7 @@ def test_a_write_that_fails_keeps_the_previous_checkpoint_and_says_so(
 
 # ----------------------------------------------------------------------------- runs: lock, signals, NaN
 def test_the_run_folder_lock_refuses_a_second_writer(tmp_path):
-    from torchrl_cmdp.runs import RunLockedError
+    from torchrl_cmdp.training.runs import RunLockedError
 
     cfg = _Cfg()
     cfg.output_dir, cfg.run_name = str(tmp_path), "r"  # type: ignore[attr-defined]
@@ -326,7 +335,7 @@ def test_the_run_folder_lock_refuses_a_second_writer(tmp_path):
 def test_graceful_stop_turns_the_first_signal_into_a_request_and_the_second_into_an_exit():
     import signal
 
-    from torchrl_cmdp.runs import GracefulStop
+    from torchrl_cmdp.training.runs import GracefulStop
 
     before = signal.getsignal(signal.SIGTERM)
     with GracefulStop() as stop:
@@ -340,7 +349,7 @@ def test_graceful_stop_turns_the_first_signal_into_a_request_and_the_second_into
 
 
 def test_non_finite_guard_restores_networks_and_optimiser_and_stops_after_a_streak():
-    from torchrl_cmdp.runs import NonFiniteGuard
+    from torchrl_cmdp.training.runs import NonFiniteGuard
 
     net = torch.nn.Linear(3, 2)
     opt = torch.optim.Adam(net.parameters(), lr=0.1)

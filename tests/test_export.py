@@ -5,8 +5,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_cmdp.export import StudentPolicy, TeacherPolicy, export_policy
 from torchrl_cmdp.modules import StudentActor, TeacherActor
+from torchrl_cmdp.training.export import StudentPolicy, TeacherPolicy, export_policy
 
 pytest.importorskip("onnx")
 ort = pytest.importorskip("onnxruntime")

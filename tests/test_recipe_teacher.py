@@ -107,7 +107,7 @@ def test_sigkill_then_resume_equals_the_uninterrupted_run(reference_run, tmp_pat
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert len(_rows(run)) < 6 and not (run / "eval.json").exists()
-    from torchrl_cmdp.checkpoint import load_checkpoint
+    from torchrl_cmdp.training.checkpoint import load_checkpoint
 
     at = load_checkpoint(run / "checkpoints" / "latest.pt")["iteration"]
     assert at >= 2
@@ -140,7 +140,7 @@ def test_corrupt_checkpoint_gives_a_clear_error(reference_run, tmp_path):
 def test_init_from_starts_from_the_given_runs_networks(reference_run, tmp_path):
     import torch
 
-    from torchrl_cmdp.checkpoint import load_checkpoint
+    from torchrl_cmdp.training.checkpoint import load_checkpoint
 
     def actor_state(run):
         return load_checkpoint(run / "checkpoints" / "latest.pt")["actor"]
@@ -241,8 +241,8 @@ def _wait_for_rows(proc, run: Path, n: int, timeout: float = 300) -> None:
 
 
 def test_sigterm_checkpoints_and_resume_equals_the_uninterrupted_run(reference_run, tmp_path):
-    from torchrl_cmdp.checkpoint import load_checkpoint
-    from torchrl_cmdp.runs import RunFolder
+    from torchrl_cmdp.training.checkpoint import load_checkpoint
+    from torchrl_cmdp.training.runs import RunFolder
 
     run = tmp_path / "stopped"
     proc = subprocess.Popen(_cmd("--output-dir", str(tmp_path), "--run-name", "stopped"),
@@ -315,7 +315,7 @@ def test_a_nan_injected_into_the_actor_is_rolled_back_and_counted(tmp_path, monk
     # which the smoke preset's schedule sets before each collection)
     for k, v in seen[2].items():
         assert "state_independent_scale" in k or torch.equal(seen[3][k], v), k
-    from torchrl_cmdp.checkpoint import load_checkpoint
+    from torchrl_cmdp.training.checkpoint import load_checkpoint
 
     actor = load_checkpoint(run / "checkpoints" / "latest.pt")["actor"]
     assert all(torch.isfinite(v).all() for v in actor.values() if v.is_floating_point())
@@ -330,7 +330,7 @@ def test_non_finite_updates_in_a_row_stop_the_run_with_the_last_finite_checkpoin
     with pytest.raises(SystemExit, match="iteration 3: 2 updates in a row left non-finite"):
         recipe.main(["--preset", "smoke", "--video", "false", "--output-dir", str(tmp_path),
                      "--run-name", "nan", "--max-nonfinite-updates", "2"])  # fmt: skip
-    from torchrl_cmdp.checkpoint import load_checkpoint
+    from torchrl_cmdp.training.checkpoint import load_checkpoint
 
     ck = load_checkpoint(tmp_path / "nan" / "checkpoints" / "latest.pt")
     assert all(torch.isfinite(v).all() for v in ck["actor"].values() if v.is_floating_point())
@@ -367,7 +367,7 @@ def test_init_from_with_a_changed_constraint_set_records_the_lineage(reference_r
     continue that with a third constraint whose limit the policy already violates: the critic
     gets one head per constraint, the new head is fitted before the first update, nothing turns
     NaN, and each run's config.json says what changed."""
-    from torchrl_cmdp.checkpoint import load_checkpoint
+    from torchrl_cmdp.training.checkpoint import load_checkpoint
 
     common = ["--budget-steps", "1024", "--eval-envs", "2", "--video", "false"]
     runs = {

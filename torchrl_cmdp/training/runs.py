@@ -1,7 +1,7 @@
 """Run folders for recipes: ``config.json`` with metadata, a metrics table, budgets, signals.
 
 * :func:`parse_config` / :func:`load_config` (typed config ↔ CLI and ``config.json``) live in
-  :mod:`torchrl_cmdp.configs` and are re-exported here.
+  :mod:`torchrl_cmdp.training.configs` and are re-exported here.
 * :class:`RunFolder` creates ``<output_dir>/<name>_<date>/`` with ``config.json`` (the config,
   the seed, package versions, git commit, command line) or reopens one for a resume.
 * :class:`MetricsLog` keeps one row per iteration in ``metrics.csv`` (rewritten atomically, so a
@@ -41,8 +41,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from torchrl_cmdp.checkpoint import run_metadata
-from torchrl_cmdp.configs import (
+from torchrl_cmdp.training.checkpoint import run_metadata
+from torchrl_cmdp.training.configs import (
     OneLineArgumentParser,
     check_fields,
     config_flags,

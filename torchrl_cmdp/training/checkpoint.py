@@ -14,7 +14,7 @@ encoded into such containers on save and rebuilt on load. Anything else is refus
 time with the path of the offending entry. Files of the older format 1 (which pickled NumPy
 arrays) are read with an allowlist of NumPy's array and dtype types and the registered
 dataclasses — still no arbitrary callable — with a one-line notice; ``python -m
-torchrl_cmdp.checkpoint upgrade FILE...`` rewrites them as format 2. A file that needs any other
+torchrl_cmdp.training.checkpoint upgrade FILE...`` rewrites them as format 2. A file that needs any other
 global (a pickle payload) is refused with a :class:`CheckpointError`; its payload never runs.
 
 Example:
@@ -46,9 +46,9 @@ from typing import Any
 import numpy as np
 import torch
 
-FORMAT = "torchrl_cmdp.checkpoint/2"
+FORMAT = "torchrl_cmdp.training.checkpoint/2"
 #: formats :func:`load_checkpoint` reads (1: NumPy objects pickled as such)
-LEGACY_FORMATS = ("torchrl_cmdp.checkpoint/1",)
+LEGACY_FORMATS = ("torchrl_cmdp.training.checkpoint/1",)
 
 __all__ = [
     "CheckpointError",
@@ -72,9 +72,9 @@ _DATACLASSES: dict[str, type] = {}
 
 
 #: entry-point group of the modules that register checkpointable dataclasses (a package lists
-#: them in its metadata, e.g. ``[project.entry-points."torchrl_cmdp.checkpoint"]``), so the
+#: them in its metadata, e.g. ``[project.entry-points."torchrl_cmdp.training.checkpoint"]``), so the
 #: library reads a package's state without knowing the package
-ENTRY_POINT_GROUP = "torchrl_cmdp.checkpoint"
+ENTRY_POINT_GROUP = "torchrl_cmdp.checkpoint"  # (the group's name predates the training package)
 _registrants_loaded = False
 
 
@@ -126,7 +126,7 @@ def encode(obj: Any, where: str = "state") -> Any:
         if name not in _DATACLASSES:
             raise TypeError(
                 f"save_checkpoint: {where} is a {name}; register it with "
-                "torchrl_cmdp.checkpoint.register_dataclass to store it"
+                "torchrl_cmdp.training.checkpoint.register_dataclass to store it"
             )
         fields = {f.name: encode(getattr(obj, f.name), f"{where}.{f.name}")
                   for f in dataclasses.fields(obj)}  # fmt: skip
@@ -276,7 +276,7 @@ def load_checkpoint(path: str | Path, *, required: Iterable[str] = ()) -> dict[s
     if fmt != FORMAT or legacy:
         print(
             f"notice: {path} is a {fmt} checkpoint, read with NumPy types allowlisted (no code "
-            f"runs); `python -m torchrl_cmdp.checkpoint upgrade {path}` rewrites it as {FORMAT}.",
+            f"runs); `python -m torchrl_cmdp.training.checkpoint upgrade {path}` rewrites it as {FORMAT}.",
             file=sys.stderr,
         )
     _load_registrants()
@@ -344,7 +344,7 @@ def _main(argv: list[str] | None = None) -> int:
     import argparse
 
     p = argparse.ArgumentParser(
-        prog="python -m torchrl_cmdp.checkpoint",
+        prog="python -m torchrl_cmdp.training.checkpoint",
         description="Rewrite older checkpoints in the current format (reading never runs code).",
     )
     sub = p.add_subparsers(dest="cmd", required=True)
