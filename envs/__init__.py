@@ -14,11 +14,13 @@ from envs.config import TORQUE_COEFFICIENTS, LocomotionConfig
 from envs.constraints import (
     ENV_CONSTRAINTS,
     PaperCostTransform,
+    available_constraints,
     mirror_functions,
     paper_constraints,
     paper_cost_terms,
     paper_cost_transform,
     paper_policy_costs,
+    register_constraint,
     symmetry_cost,
 )
 from envs.core import LocomotionCore
@@ -43,12 +45,14 @@ __all__ = [
     "PaperCostTransform",
     "TASKS",
     "TaskLayout",
+    "available_constraints",
     "load",
     "mirror_functions",
     "paper_constraints",
     "paper_cost_terms",
     "paper_cost_transform",
     "paper_policy_costs",
+    "register_constraint",
     "register_reward",
     "reward_term_names",
     "symmetry_cost",

@@ -19,12 +19,14 @@ from envs.layout import TaskLayout
 from envs.robots import RobotSpec
 from torchrl_cmdp import (
     AverageConstraint,
+    Constraint,
     ConstraintSet,
     PolicyConstraint,
     ProbabilisticConstraint,
     SymmetryCost,
 )
 from torchrl_cmdp.transforms import (
+    CostTerm,
     CostTransform,
     Indicator,
     MaskedMean,
@@ -38,6 +40,8 @@ from torchrl_cmdp.transforms import (
 
 __all__ = [
     "ENV_CONSTRAINTS",
+    "available_constraints",
+    "register_constraint",
     "paper_constraints",
     "paper_cost_terms",
     "paper_cost_transform",
@@ -97,6 +101,61 @@ def paper_constraints(robot: str, **limit_overrides: float) -> ConstraintSet:
     return out.with_limits(limit_overrides) if limit_overrides else out
 
 
+# ---------------------------------------------------------------------- user constraints
+_REGISTERED: dict[str, tuple[Constraint, Callable]] = {}
+
+
+def register_constraint(
+    constraint: Constraint, term: CostTerm | Callable[..., CostTerm], *, replace: bool = False
+) -> None:
+    """Makes a constraint beyond the paper's eleven available by name (``--constraints NAME``,
+    :func:`available_constraints`): ``constraint`` gives its kind, name, default limit and unit,
+    ``term`` its per-step cost — a :class:`~torchrl_cmdp.transforms.CostTerm` on the env's
+    ``("signals", ·)``, or ``core -> CostTerm`` when it needs the robot (joint ranges, masses).
+
+    Example (hip abduction within ±0.2 rad of its nominal angle, 95 % of the time):
+        >>> import torch
+        >>> from torchrl_cmdp import ProbabilisticConstraint
+        >>> from torchrl_cmdp.transforms import OutOfRangeFraction
+        >>> def abduction_range(core):
+        ...     lim = torch.full((core.nj,), float("inf"))
+        ...     lim[0::3] = 0.2  # every leg's first joint
+        ...     q0 = torch.as_tensor(core.q_nominal, dtype=torch.float32)
+        ...     return OutOfRangeFraction(("signals", "joint_pos"), q0 - lim, q0 + lim, reduce="any")
+        >>> register_constraint(ProbabilisticConstraint("abduction_range", 0.05), abduction_range,
+        ...                     replace=True)
+        >>> available_constraints("go1").names[-2:]
+        ['abduction_range', 'symmetry']
+    """
+    if not isinstance(constraint, Constraint) or constraint.kind == "policy":
+        raise TypeError(
+            "register_constraint: constraint must be a probabilistic or average Constraint, got "
+            f"{constraint!r}"
+        )
+    name = constraint.name
+    if name in ENV_CONSTRAINTS or name == "symmetry":
+        raise ValueError(f"register_constraint: {name!r} is one of the paper's constraints")
+    if name in _REGISTERED and not replace:
+        raise ValueError(f"register_constraint: {name!r} is registered already (replace=True)")
+    if not (isinstance(term, CostTerm) or callable(term)):
+        raise TypeError(f"register_constraint: term for {name!r} must be a CostTerm or callable")
+    _REGISTERED[name] = (constraint, term)
+
+
+def available_constraints(robot: str, **limit_overrides: float) -> ConstraintSet:
+    """Every constraint a run can name: the paper's ten env-measured ones, the registered ones
+    (:func:`register_constraint`, in registration order), then symmetry; limits overridable by
+    name."""
+    paper = paper_constraints(robot)
+    out = ConstraintSet([*paper.measured, *(c for c, _ in _REGISTERED.values()), *paper.policy])
+    return out.with_limits(limit_overrides) if limit_overrides else out
+
+
+def _registered_term(name: str, core) -> CostTerm:
+    term = _REGISTERED[name][1]
+    return term if isinstance(term, CostTerm) else term(core)
+
+
 def paper_cost_terms(core) -> list:
     """The cost terms of the 10 env-measured constraints, in :data:`ENV_CONSTRAINTS` order."""
     cfg = core.cfg
@@ -150,18 +209,26 @@ class PaperCostTransform(CostTransform):
         from envs._cost_kernel import paper_costs
 
         terms = paper_cost_terms(core)
-        unknown = [n for n in constraints.names if n not in ENV_CONSTRAINTS]
+        unknown = [n for n in constraints.names if n not in ENV_CONSTRAINTS + tuple(_REGISTERED)]
         if unknown:
             raise ValueError(
                 f"PaperCostTransform: no env-measured cost for {unknown}; the env measures "
-                f"{list(ENV_CONSTRAINTS)}"
+                f"{list(ENV_CONSTRAINTS)} and the registered {list(_REGISTERED)}"
             )
         by_name = dict(zip(ENV_CONSTRAINTS, terms))
+        for n in constraints.names:
+            if n not in by_name:  # a registered constraint's term, built for this robot
+                by_name[n] = _registered_term(n, core)
         super().__init__(constraints, {n: by_name[n] for n in constraints.names})
+        #: registered constraints (computed by their terms beside the fused kernel's columns)
+        self._extra = {i: by_name[n] for i, n in enumerate(constraints.names)
+                       if n not in ENV_CONSTRAINTS}  # fmt: skip
         self.fused = bool(fused)
         self._kernel = paper_costs
         # the kernel computes all 10 costs; a subset of the constraints takes its columns
-        self._columns = [ENV_CONSTRAINTS.index(n) for n in constraints.names]
+        self._columns = [
+            ENV_CONSTRAINTS.index(n) for n in constraints.names if n in ENV_CONSTRAINTS
+        ]
         self._kernel_keys = list(dict.fromkeys(k for t in terms for k in t.in_keys))
         if [k[-1] for k in self._kernel_keys] != list(_KERNEL_SIGNALS):
             raise RuntimeError(
@@ -199,7 +266,13 @@ class PaperCostTransform(CostTransform):
             return super().compute_cost(next_tensordict)  # the terms' NaN policy
         if len(self._columns) != K:  # a subset of the 10 constraints
             out = np.ascontiguousarray(out[:, self._columns])
-        return torch.from_numpy(out).reshape(*batch, len(self._columns))
+        cost = torch.from_numpy(out).reshape(*batch, len(self._columns))
+        if self._extra:  # registered constraints, by their terms, at their places in the set
+            cols = list(cost.unbind(-1))
+            for i, term in sorted(self._extra.items()):
+                cols.insert(i, term(next_tensordict).to(cost.dtype).reshape(batch))
+            cost = torch.stack(cols, -1)
+        return cost
 
 
 def paper_cost_transform(
@@ -221,12 +294,11 @@ def paper_cost_transform(
             "paper_cost_transform: give the limits in the ConstraintSet or as overrides, not both"
         )
     measured = constraints.measured
-    if not measured.names or [n for n in ENV_CONSTRAINTS if n in measured.names] != list(
-        measured.names
-    ):
+    order = [*ENV_CONSTRAINTS, *_REGISTERED]
+    if not measured.names or [n for n in order if n in measured.names] != list(measured.names):
         raise ValueError(
             f"paper_cost_transform: constraints must be env-measured ones, in the order of "
-            f"{list(ENV_CONSTRAINTS)} (any non-empty subset), got {list(measured.names)}"
+            f"{order} (any non-empty subset), got {list(measured.names)}"
         )
     return PaperCostTransform(measured, core, fused=fused)
 

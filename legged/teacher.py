@@ -18,6 +18,7 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -51,6 +52,34 @@ __all__ = [
 ]
 
 ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
+
+
+def import_plugins(plugins: tuple[str, ...]) -> None:
+    """Imports each plugin once: a module name, or a path to a ``.py`` file (loaded under its
+    stem's name)."""
+    import importlib
+    import importlib.util
+    import sys
+
+    for p in plugins:
+        if not isinstance(p, str) or not p:
+            raise TypeError(f"a plugin must be a module name or a .py path, got {p!r}")
+        if p.endswith(".py"):
+            name = f"torchrl_cmdp_plugin_{Path(p).stem}"
+            if name in sys.modules:
+                continue
+            spec = importlib.util.spec_from_file_location(name, p)
+            if spec is None or spec.loader is None:
+                raise ImportError(f"no Python file at {p}")
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module
+            try:
+                spec.loader.exec_module(module)
+            except BaseException:
+                del sys.modules[name]
+                raise
+        else:
+            importlib.import_module(p)
 
 
 def teacher_task(**overrides) -> envs.LocomotionConfig:
@@ -153,6 +182,10 @@ class TeacherConfig:
     """Hidden layers of the value and cost critics (see ``actor_cells``)."""
     latent_dim: int = 16
     """Size of the privileged encoder's latent."""
+    plugins: tuple[str, ...] = ()
+    """Python modules (names, or paths to ``.py`` files) imported before the run is built — where
+    a user registers constraints (``envs.register_constraint``) and reward terms
+    (``envs.register_reward``); saved with the run, so evaluation and resume import them too."""
     constraints: tuple[str, ...] = ()
     """The run's constraints by name, any of the paper's 11 (``envs.ENV_CONSTRAINTS`` and
     ``symmetry``; at least one env-measured); empty: all of them. With ``--init-from`` a run may
@@ -204,6 +237,9 @@ class TeacherConfig:
     """``default`` or ``smoke`` (a ≤ 2 min run that writes every artefact)."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.plugins, tuple):  # (bad values are reported by validate())
+            with contextlib.suppress(ImportError, OSError, SyntaxError, TypeError):
+                import_plugins(self.plugins)
         # one source for the env count and the seed: this config's (the task's follow them)
         if isinstance(self.task, envs.LocomotionConfig):
             self.task = replace(self.task, num_envs=self.num_envs, seed=self.seed)
@@ -221,6 +257,14 @@ class TeacherConfig:
                  "must be layer widths, integers ≥ 1")  # fmt: skip
         flags = ("stagger_episodes", "normalize_inputs", "normalize_values", "symmetry",
                  "domain_randomization")  # fmt: skip
+        try:  # first: the plugins register what the fields below may name
+            import_plugins(self.plugins)
+        except (ImportError, OSError, SyntaxError, TypeError) as err:
+            raise ValueError(
+                f"TeacherConfig.plugins: cannot import {self.plugins!r}: {err}"
+            ) from None
+        robot_ok = isinstance(self.task, envs.LocomotionConfig) and self.robot in envs.ROBOTS
+        available = envs.available_constraints(self.robot if robot_ok else "go1").names
         rules = {
             **run_field_rules(self),
             "algorithm": (str, lambda v: v in ALGORITHMS, f"must be one of {ALGORITHMS}"),
@@ -261,12 +305,13 @@ class TeacherConfig:
                 tuple,
                 lambda v: (
                     len(set(v)) == len(v)
-                    and set(v) <= {*envs.ENV_CONSTRAINTS, "symmetry"}
-                    and any(n in envs.ENV_CONSTRAINTS for n in v) | (not v)
+                    and set(v) <= set(available)
+                    and (not v or any(n != "symmetry" for n in v))
                     and (self.symmetry or "symmetry" not in v)
                 ),
-                f"must be distinct names of {[*envs.ENV_CONSTRAINTS, 'symmetry']}, at least one "
-                "env-measured (empty: all; symmetry only with --symmetry true)",
+                f"must be distinct names of {available} (envs.register_constraint adds more), at "
+                "least one env-measured (empty: the paper's 11; symmetry only with --symmetry "
+                "true)",
             ),
             "eval_every_minutes": (float, nonneg[0], "must be ≥ 0 (0 = never)"),
             "probe_envs": (int, *at_least_1),
@@ -314,7 +359,7 @@ class TeacherConfig:
             if off:
                 raise ValueError(f"{off}: a limit is given but the constraint is not among "
                                  f"--constraints {list(self.constraints)}")  # fmt: skip
-            envs.paper_constraints(self.robot, **self.limits)
+            envs.available_constraints(self.robot, **self.limits)
         except (ValueError, TypeError, KeyError) as err:
             raise ValueError(f"TeacherConfig.limits: {str(err).strip(chr(39))}") from None
         return self
@@ -374,9 +419,10 @@ def make_constraints(cfg: TeacherConfig) -> ConstraintSet:
     """The paper's 11 constraints with this run's limits (10 without symmetry, ``--symmetry
     false``) — built once per run and handed to the env's cost transform, the loss, the cost
     critic (its K: the 10 measured ones), evaluation and the report."""
-    cs = envs.paper_constraints(cfg.robot, **cfg.limits)
-    keep = set(cfg.constraints or cs.names) - ({"symmetry"} if not cfg.symmetry else set())
-    return ConstraintSet([c for c in cs if c.name in keep])  # the paper's order
+    cs = envs.available_constraints(cfg.robot, **cfg.limits)  # the paper's 11 + registered ones
+    keep = set(cfg.constraints or envs.paper_constraints(cfg.robot).names)
+    keep -= {"symmetry"} if not cfg.symmetry else set()
+    return ConstraintSet([c for c in cs if c.name in keep])  # the paper's order, then registered
 
 
 def make_env(
