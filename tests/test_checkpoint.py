@@ -200,9 +200,7 @@ class _Payload:
         return (os.makedirs, (self.marker,))
 
 
-@pytest.mark.parametrize(
-    "fmt", ["torchrl_cmdp.training.checkpoint/2", "torchrl_cmdp.training.checkpoint/1"]
-)
+@pytest.mark.parametrize("fmt", ["torchrl_cmdp.checkpoint/2", "torchrl_cmdp.checkpoint/1"])
 def test_a_pickle_payload_is_refused_and_never_runs(tmp_path, fmt):
     import numpy as np
 
@@ -282,9 +280,7 @@ def test_a_format_1_file_loads_with_a_notice_and_upgrade_rewrites_it(tmp_path, c
     from torchrl_cmdp.training.checkpoint import FORMAT, _main
 
     path = tmp_path / "old.pt"
-    torch.save(
-        {"format": "torchrl_cmdp.training.checkpoint/1", "state": {"q": np.arange(3.0)}}, path
-    )
+    torch.save({"format": "torchrl_cmdp.checkpoint/1", "state": {"q": np.arange(3.0)}}, path)
     back = load_checkpoint(path)
     assert back["q"].tolist() == [0.0, 1.0, 2.0]
     err = capsys.readouterr().err

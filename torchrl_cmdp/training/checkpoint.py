@@ -46,9 +46,9 @@ from typing import Any
 import numpy as np
 import torch
 
-FORMAT = "torchrl_cmdp.training.checkpoint/2"
+FORMAT = "torchrl_cmdp.checkpoint/2"  # (the format's name predates the training package)
 #: formats :func:`load_checkpoint` reads (1: NumPy objects pickled as such)
-LEGACY_FORMATS = ("torchrl_cmdp.training.checkpoint/1",)
+LEGACY_FORMATS = ("torchrl_cmdp.checkpoint/1",)
 
 __all__ = [
     "CheckpointError",
@@ -72,7 +72,7 @@ _DATACLASSES: dict[str, type] = {}
 
 
 #: entry-point group of the modules that register checkpointable dataclasses (a package lists
-#: them in its metadata, e.g. ``[project.entry-points."torchrl_cmdp.training.checkpoint"]``), so the
+#: them in its metadata, e.g. ``[project.entry-points."torchrl_cmdp.checkpoint"]``), so the
 #: library reads a package's state without knowing the package
 ENTRY_POINT_GROUP = "torchrl_cmdp.checkpoint"  # (the group's name predates the training package)
 _registrants_loaded = False
