@@ -67,3 +67,59 @@ def test_robot_descriptions_do_not_import_the_builders():
     builders = {f"envs.robots.{m}" for m in ("_mjcf_io", "external", "builder")}
     bad = {m: sorted(_full_imports(ROOT / "envs" / "robots" / f"{m}.py") & builders) for m in data}
     assert not {k: v for k, v in bad.items() if v}
+
+
+PACKAGES = ("torchrl_cmdp", "envs", "legged", "recipes", "benchmarks")
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def private_imports_across_packages(path: Path, own: str) -> list[str]:
+    """``from pkg._mod import x`` / ``from pkg.mod import _x`` / ``import pkg._mod`` in ``path``
+    where ``pkg`` is another project package than ``own``."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            parts = node.module.split(".")
+            names = [a.name for a in node.names if _private(a.name)]
+            if parts[0] in PACKAGES and parts[0] != own and (any(map(_private, parts)) or names):
+                out.append(f"{node.lineno}: from {node.module} import {', '.join(names) or '…'}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                parts = a.name.split(".")
+                if parts[0] in PACKAGES and parts[0] != own and any(map(_private, parts)):
+                    out.append(f"{node.lineno}: import {a.name}")
+    return out
+
+
+def test_the_private_import_scanner_sees_each_form(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text(
+        "from envs._task_kernel import step\nfrom envs.core import _x, y\nimport envs._m\n"
+        "from envs.core import y\nfrom legged._a import b\nfrom envs.core import __all__\n"
+    )
+    assert [s.split(":")[0] for s in private_imports_across_packages(f, "legged")] == [
+        "1",
+        "2",
+        "3",
+    ]
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_package_imports_another_packages_private_names(package):
+    bad = {
+        str(p.relative_to(ROOT)): private_imports_across_packages(p, package)
+        for p in (ROOT / package).rglob("*.py")
+    }
+    assert not {k: v for k, v in bad.items() if v}
+
+
+def test_no_source_file_is_over_600_lines():
+    files = [p for pkg in (*PACKAGES, "tests") for p in (ROOT / pkg).rglob("*.py")]
+    assert len(files) > 50, len(files)
+    long = {
+        str(p.relative_to(ROOT)): n for p in files if (n := len(p.read_text().splitlines())) > 600
+    }
+    assert not long
