@@ -28,7 +28,7 @@ class LeggedLocomotion(EnvBase):
       velocity, body contact state, foot contact impulse, foot air time, foot clearance, height
       scans around each foot);
     * ``reward`` (sum of the 3 terms) and ``("reward_terms", name)`` for tracking/torque/smoothness;
-    * ``("signals", name)``: the physical quantities the 11 constraints are computed from
+    * ``("signals", name)``: the physical quantities the 10 env-measured constraints are computed from
       (see :func:`envs.paper_constraints`), plus ``instability``;
     * ``terminated`` (fall) and ``truncated`` (time limit, or a simulation blow-up that was reset).
 
@@ -38,7 +38,8 @@ class LeggedLocomotion(EnvBase):
         >>> env = LeggedLocomotion(num_envs=8)
         >>> env = TransformedEnv(env, paper_cost_transform(env))
         >>> env.rollout(3)["next", "cost"].shape
-        torch.Size([8, 3, 11])
+        torch.Size([8, 3, 10])
+        >>> # (the eleventh of the paper's constraints, symmetry, is the policy's: the loss costs it)
     """
 
     def __init__(self, config: LocomotionConfig | None = None, **overrides) -> None:

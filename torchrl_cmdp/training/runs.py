@@ -12,15 +12,21 @@
   record (truncated to the checkpoint, then continued).
 
 Example:
+    >>> import tempfile
     >>> from dataclasses import dataclass
     >>> @dataclass
     ... class Cfg:
-    ...     lr: float = 1e-3
-    ...     '''Learning rate.'''
-    ...     preset: str = "default"
-    >>> cfg, resume = parse_config(Cfg, {"default": {}, "fast": {"lr": 1e-2}}, ["--preset", "fast"])
-    >>> cfg.lr, resume
-    (0.01, None)
+    ...     seed: int = 0
+    ...     output_dir: str = tempfile.mkdtemp()
+    ...     run_name: str = "demo"
+    >>> run = RunFolder.open(Cfg(), None, default_name="demo")
+    >>> log = MetricsLog(run.path / "metrics.csv", torchrl_loggers=False)
+    >>> log.append({"iteration": 1, "env_steps": 512, "reward": -3.5})
+    >>> (run.path / "metrics.csv").read_text().splitlines()
+    ['iteration,env_steps,reward', '1.0,512.0,-3.5']
+    >>> sorted(json.loads((run.path / "config.json").read_text()))[:3]
+    ['command', 'config', 'cpu_count']
+    >>> run.unlock()
 """
 
 from __future__ import annotations

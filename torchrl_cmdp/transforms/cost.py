@@ -48,7 +48,7 @@ class CostTransform(Transform):
         >>> env = TransformedEnv(DMControlEnv("quadruped", "walk"),
         ...     CostTransform(cs, [VectorNorm("torso_velocity"),
         ...                        ThresholdExceedance("torso_upright", 0.9, below=True)]))
-        >>> env.append_transform(RewardSum(in_keys=["reward", "cost"]))
+        >>> env = env.append_transform(RewardSum(in_keys=["reward", "cost"]))
         >>> td = env.rollout(5)
         >>> td["next", "cost"].shape, td["next", "episode_cost"].shape
         (torch.Size([5, 2]), torch.Size([5, 2]))
