@@ -27,7 +27,7 @@ from _common import save_plot, subplots, write_csv, write_markdown  # noqa: E402
 
 import envs  # noqa: E402
 from legged.teacher import TeacherConfig  # noqa: E402
-from torchrl_cmdp.training.runs import load_config  # noqa: E402
+from torchrl_cmdp.training.configs import load_config  # noqa: E402
 
 ANCHOR = [(15, 0.69), (30, 0.47), (45, 0.25)]  # plain PPO from scratch, DESIGN.md
 GOAL = 0.20

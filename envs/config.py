@@ -167,7 +167,7 @@ class LocomotionConfig:
         from envs.rewards import registered_rewards
         from envs.robots import ROBOTS
         from envs.terrain import TERRAINS
-        from torchrl_cmdp.training.runs import check_fields
+        from torchrl_cmdp.training.configs import check_fields
 
         def number(lo: float, hi: float = math.inf, *, open_lo: bool = True):
             ok = (lambda v: lo < v <= hi) if open_lo else (lambda v: lo <= v <= hi)

@@ -9,7 +9,7 @@ import envs
 from legged.student import StudentConfig, load_teacher, make_student
 from legged.teacher import TeacherConfig, make_agent, task_layout
 from torchrl_cmdp.training.checkpoint import load_checkpoint
-from torchrl_cmdp.training.runs import load_config
+from torchrl_cmdp.training.configs import load_config
 
 __all__ = ["load_run"]
 

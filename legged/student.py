@@ -18,7 +18,7 @@ import envs
 from legged.teacher import TeacherConfig, make_agent, make_env, task_layout
 from torchrl_cmdp.modules import StudentActor
 from torchrl_cmdp.training.checkpoint import load_checkpoint
-from torchrl_cmdp.training.runs import check_fields, load_config, run_field_rules
+from torchrl_cmdp.training.configs import check_fields, load_config, run_field_rules
 
 __all__ = [
     "PRESETS",

@@ -34,7 +34,7 @@ from torchrl_cmdp import ConstraintSet
 from torchrl_cmdp.modules import MultiHeadCostValue, NormalizedInputs, PopArtOutput, TeacherActor
 from torchrl_cmdp.objectives import CPOLoss, IPOLoss, P3OLoss, PPOLagLoss
 from torchrl_cmdp.optim import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater
-from torchrl_cmdp.training.runs import check_fields, run_field_rules
+from torchrl_cmdp.training.configs import check_fields, run_field_rules
 
 __all__ = [
     "ALGORITHMS",

@@ -31,7 +31,8 @@ from legged.runs import load_run  # noqa: E402
 from legged.student import RecurrentPolicy  # noqa: E402
 from legged.teacher import make_constraints  # noqa: E402
 from torchrl_cmdp.training.checkpoint import CheckpointError  # noqa: E402
-from torchrl_cmdp.training.runs import MetricsLog, OneLineArgumentParser, RunFolder  # noqa: E402
+from torchrl_cmdp.training.configs import OneLineArgumentParser  # noqa: E402
+from torchrl_cmdp.training.runs import MetricsLog, RunFolder  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> Path:

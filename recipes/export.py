@@ -16,8 +16,8 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 from legged.runs import load_run  # noqa: E402
 from legged.teacher import task_layout  # noqa: E402
 from torchrl_cmdp.training.checkpoint import CheckpointError  # noqa: E402
+from torchrl_cmdp.training.configs import OneLineArgumentParser  # noqa: E402
 from torchrl_cmdp.training.export import StudentPolicy, TeacherPolicy, export_policy  # noqa: E402
-from torchrl_cmdp.training.runs import OneLineArgumentParser  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict[str, Path]:

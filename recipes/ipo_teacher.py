@@ -52,15 +52,8 @@ from legged.teacher import (  # noqa: E402
 from torchrl_cmdp.modules import update_running_normalizers  # noqa: E402
 from torchrl_cmdp.objectives import PPOLagLoss, ValueAndCostCriticLoss  # noqa: E402
 from torchrl_cmdp.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
-from torchrl_cmdp.training.runs import (  # noqa: E402
-    Budget,
-    GracefulStop,
-    MetricsLog,
-    NonFiniteGuard,
-    RunFolder,
-    load_config,
-    parse_config,
-)
+from torchrl_cmdp.training.configs import load_config, parse_config  # noqa: E402
+from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- the loop's pieces

@@ -46,14 +46,8 @@ from legged.student import (  # noqa: E402
 )
 from legged.teacher import make_constraints, rng_state, set_rng_state, task_layout  # noqa: E402
 from torchrl_cmdp.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
-from torchrl_cmdp.training.runs import (  # noqa: E402
-    Budget,
-    GracefulStop,
-    MetricsLog,
-    NonFiniteGuard,
-    RunFolder,
-    parse_config,
-)
+from torchrl_cmdp.training.configs import parse_config  # noqa: E402
+from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- the loop's pieces

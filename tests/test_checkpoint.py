@@ -14,7 +14,8 @@ from torchrl_cmdp.training.checkpoint import (
     run_metadata,
     save_checkpoint,
 )
-from torchrl_cmdp.training.runs import MetricsLog, RunFolder, field_docs, load_config, parse_config
+from torchrl_cmdp.training.configs import field_docs, load_config, parse_config
+from torchrl_cmdp.training.runs import MetricsLog, RunFolder
 
 
 def test_roundtrip_keeps_tensors_and_nested_state(tmp_path):

@@ -11,7 +11,7 @@ from scipy import stats
 import envs
 from envs.command_curriculum import CommandFocus
 from legged.teacher import TeacherConfig
-from torchrl_cmdp.training.runs import replace_fields
+from torchrl_cmdp.training.configs import replace_fields
 
 
 def test_lag_matches_the_hand_computed_forgetting_sums():

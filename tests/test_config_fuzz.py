@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 import envs
 from envs.randomization import DomainRandomization
 from legged import student, teacher
-from torchrl_cmdp.training.runs import config_flags, parse_config
+from torchrl_cmdp.training.configs import config_flags, parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -8,7 +8,7 @@ import pytest
 
 import envs
 from legged.teacher import PRESETS, TeacherConfig, teacher_task
-from torchrl_cmdp.training.runs import config_flags, load_config, parse_config, replace_fields
+from torchrl_cmdp.training.configs import config_flags, load_config, parse_config, replace_fields
 
 
 def test_nested_fields_are_flat_flags_and_the_outer_names_win():

@@ -4,7 +4,7 @@ import pytest
 
 import envs
 from legged.teacher import TeacherConfig, make_agent, make_constraints, make_env, make_optimiser
-from torchrl_cmdp.training.runs import parse_config
+from torchrl_cmdp.training.configs import parse_config
 
 
 def _parse(*argv):

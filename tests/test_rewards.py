@@ -9,7 +9,7 @@ import torch
 import envs
 from envs.rewards import add_extra_rewards, register_reward, reward_term_names
 from legged.teacher import PRESETS, TeacherConfig
-from torchrl_cmdp.training.runs import parse_config
+from torchrl_cmdp.training.configs import parse_config
 
 
 def _abduction_sq(signals, cfg):  # Σ (q_abduction)²: a "keep the hips in" shaping term

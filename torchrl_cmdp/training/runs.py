@@ -1,7 +1,6 @@
 """Run folders for recipes: ``config.json`` with metadata, a metrics table, budgets, signals.
 
-* :func:`parse_config` / :func:`load_config` (typed config ↔ CLI and ``config.json``) live in
-  :mod:`torchrl_cmdp.training.configs` and are re-exported here.
+* Typed configs ↔ command lines and ``config.json`` are :mod:`torchrl_cmdp.training.configs`'s.
 * :class:`RunFolder` creates ``<output_dir>/<name>_<date>/`` with ``config.json`` (the config,
   the seed, package versions, git commit, command line) or reopens one for a resume.
 * :class:`MetricsLog` keeps one row per iteration in ``metrics.csv`` (rewritten atomically, so a
@@ -48,32 +47,14 @@ from pathlib import Path
 from typing import Any
 
 from torchrl_cmdp.training.checkpoint import run_metadata
-from torchrl_cmdp.training.configs import (
-    OneLineArgumentParser,
-    check_fields,
-    config_flags,
-    field_docs,
-    load_config,
-    parse_config,
-    replace_fields,
-    run_field_rules,
-)
 
 __all__ = [
     "Budget",
     "GracefulStop",
     "MetricsLog",
     "NonFiniteGuard",
-    "OneLineArgumentParser",
     "RunFolder",
     "RunLockedError",
-    "check_fields",
-    "config_flags",
-    "field_docs",
-    "load_config",
-    "parse_config",
-    "replace_fields",
-    "run_field_rules",
 ]
 
 
