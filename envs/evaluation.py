@@ -37,7 +37,6 @@ from envs.config import LocomotionConfig
 from envs.constraints import paper_constraints, paper_cost_transform
 from envs.locomotion import LeggedLocomotion
 from envs.measures import command_progress
-from envs.rewards import reward_term_names
 from torchrl_cmdp import ConstraintSet
 
 __all__ = [
@@ -90,8 +89,8 @@ def summarize_rollout(
     out.update(tracking_error_parts(nxt["signals"]))
     cost = nxt["cost"].reshape(-1, len(constraint_names)).mean(0)
     out.update({f"cost/{n}": float(c) for n, c in zip(constraint_names, cost.tolist())})
-    for k in reward_term_names(cfg):
-        out[f"reward/{k}"] = float(nxt["reward_terms", k].mean())
+    for k, v in nxt["reward_terms"].items():  # the env's terms (and a CostPenalty's, if any)
+        out[f"reward/{k}"] = float(v.mean())
     out["torque_sq"] = float(-nxt["reward_terms", "torque"].mean() / core.k_torque)
     out["smoothness"] = float(-nxt["reward_terms", "smoothness"].mean() / cfg.k_smoothness)
     out["traversability"] = traversability(

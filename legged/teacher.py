@@ -35,6 +35,7 @@ from torchrl_cmdp.modules import MultiHeadCostValue, NormalizedInputs, PopArtOut
 from torchrl_cmdp.objectives import CPOLoss, IPOLoss, P3OLoss, PPOLagLoss
 from torchrl_cmdp.optim import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater
 from torchrl_cmdp.training.configs import check_fields, run_field_rules
+from torchrl_cmdp.transforms import CostPenalty
 
 __all__ = [
     "ALGORITHMS",
@@ -52,6 +53,8 @@ __all__ = [
 ]
 
 ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
+#: the algorithms that optimise the reward alone (costs are measured, never fitted or bounded)
+REWARD_ONLY = ("trpo", "ppo")
 
 
 def import_plugins(plugins: tuple[str, ...]) -> None:
@@ -195,6 +198,11 @@ class TeacherConfig:
     limits: dict[str, float] = field(default_factory=dict)
     """Constraint-limit overrides by name, any of the 11 (``--limit contact_velocity=0.1``,
     ``--limit symmetry=0.05``)."""
+    cost_rewards: dict[str, float] = field(default_factory=dict)
+    """The reward-only route: r_t −= Σ w_k c_k for these constraints' costs (by name, w ≥ 0;
+    ``--cost-rewards body_contact=100``), the paper's reward-engineering comparison; the named
+    constraints must be among the run's measured ones (with ``--algorithm trpo`` / ``ppo`` they
+    are only measured)."""
     domain_randomization: bool = False
     """Turn on all six randomisations (``envs.DomainRandomization.paper()``)."""
     eval_envs: int = 64
@@ -301,6 +309,13 @@ class TeacherConfig:
                 lambda v: all(isinstance(k, str) for k in v),
                 "must map names to limits",
             ),
+            "cost_rewards": (
+                dict,
+                lambda v: all(
+                    isinstance(w, (int, float)) and math.isfinite(w) and w >= 0 for w in v.values()
+                ),
+                "must map constraint names to finite weights ≥ 0",
+            ),  # fmt: skip
             "constraints": (
                 tuple,
                 lambda v: (
@@ -362,6 +377,12 @@ class TeacherConfig:
             envs.available_constraints(self.robot, **self.limits)
         except (ValueError, TypeError, KeyError) as err:
             raise ValueError(f"TeacherConfig.limits: {str(err).strip(chr(39))}") from None
+        measured = make_constraints(self).measured.names
+        if off := sorted(set(self.cost_rewards) - set(measured)):
+            raise ValueError(
+                f"TeacherConfig.cost_rewards: {off} are not among the run's measured constraints "
+                f"{list(measured)}"
+            )
         return self
 
     def env_config(self, num_envs: int | None = None, seed: int | None = None):
@@ -429,10 +450,14 @@ def make_env(
     cfg: TeacherConfig, num_envs: int, seed: int, constraints: ConstraintSet | None = None
 ) -> TransformedEnv:
     """The task with the paper's cost transform (costs [N, 10] under ``("next", "cost")``) for
-    ``constraints`` (default: :func:`make_constraints`)."""
+    ``constraints`` (default: :func:`make_constraints`), then ``cfg.cost_rewards``'s
+    :class:`~torchrl_cmdp.transforms.CostPenalty` if any."""
     base = envs.LeggedLocomotion(cfg.env_config(num_envs, seed))
     cs = make_constraints(cfg) if constraints is None else constraints
-    return TransformedEnv(base, envs.paper_cost_transform(base, cs))
+    env = TransformedEnv(base, envs.paper_cost_transform(base, cs))
+    if cfg.cost_rewards:  # the reward-only route: the same costs, as weighted reward terms
+        env.append_transform(CostPenalty(cs.measured.names, cfg.cost_rewards))
+    return env
 
 
 def task_layout(cfg: TeacherConfig) -> envs.TaskLayout:
@@ -488,7 +513,7 @@ def make_optimiser(
     """The policy loss and its updater for ``cfg.algorithm``, and the policy constraints' costs
     ``{name: cost}`` (symmetry; optimised by the IPO methods, measured for every algorithm)."""
     algo = cfg.algorithm
-    reward_only = algo in ("trpo", "ppo")
+    reward_only = algo in REWARD_ONLY
     cs = ConstraintSet([], allow_empty=True) if reward_only else constraints
     common = dict(gamma=cfg.gamma, critic_network=value)
     if not reward_only:

@@ -37,9 +37,9 @@ from tqdm import tqdm  # noqa: E402
 from envs.command_response import command_response, command_response_table  # noqa: E402
 from envs.evaluation import evaluate_policy, tracking_error_parts  # noqa: E402
 from envs.report import constraint_line, write_report  # noqa: E402
-from envs.rewards import reward_term_names  # noqa: E402
 from legged.teacher import (  # noqa: E402
     PRESETS,
+    REWARD_ONLY,
     TeacherConfig,
     make_agent,
     make_constraints,
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> Path:
     loss, updater, policy_costs = make_optimiser(
         cfg, actor, value, cost_value, core.layout, constraints
     )
-    reward_only = cfg.algorithm in ("trpo", "ppo")
+    reward_only = cfg.algorithm in REWARD_ONLY
     critic_loss = ValueAndCostCriticLoss(value, None if reward_only else cost_value)
     critic_params = list(value.parameters()) + (
         [] if reward_only else list(cost_value.parameters())
@@ -143,10 +143,14 @@ def main(argv: list[str] | None = None) -> Path:
             try:
                 actor.load_state_dict(ck["actor"])
                 value.load_state_dict(ck["value"])
-                # by constraint name: the run may add, drop or re-limit constraints
-                fresh_heads = cost_value.load_state_dict_by_name(
-                    ck["cost_value"], parent.measured.names, constraints.measured.names
-                )
+                # by constraint name: the run may add, drop or re-limit constraints; a
+                # reward-only parent never fitted its cost critic, so every head starts fresh
+                if source.algorithm in REWARD_ONLY:
+                    fresh_heads = [] if reward_only else list(constraints.measured.names)
+                else:
+                    fresh_heads = cost_value.load_state_dict_by_name(
+                        ck["cost_value"], parent.measured.names, constraints.measured.names
+                    )
             except (RuntimeError, KeyError, ValueError) as err:  # other layer sizes
                 raise SystemExit(
                     f"--init-from {cfg.init_from}: its networks do not fit this config "
@@ -223,7 +227,7 @@ def main(argv: list[str] | None = None) -> Path:
         batch, td = collect(env, actor, td, cfg.steps_per_iteration)
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
-        if fresh_heads:  # new constraints' heads predict nothing yet: fit them on this batch
+        if fresh_heads and not reward_only:  # new heads predict nothing yet: fit them first
             for _ in range(3):  # (targets bootstrap from the head itself: a few passes)
                 loss.estimate_advantages(batch)
                 fit_critics(critic_loss, critic_opt, batch, cfg)
@@ -274,8 +278,8 @@ def main(argv: list[str] | None = None) -> Path:
             "tracking_error": float(nxt["signals", "tracking_error"].mean()),
             **tracking_error_parts(nxt["signals"]),
             **{
-                f"reward/{k}": float(nxt["reward_terms", k].mean())
-                for k in reward_term_names(core.cfg)
+                f"reward/{k}": float(v.mean())  # the env's terms (+ a CostPenalty's)
+                for k, v in nxt["reward_terms"].items()
             },
             **{f"cost/{n}": c for n, c in zip(constraints.measured.names, cost.tolist())},
             "action_std": float(batch["scale"].mean()),

@@ -404,3 +404,59 @@ def test_init_from_with_a_changed_constraint_set_records_the_lineage(reference_r
         assert rows and all(float(r["nonfinite_updates"]) == 0 for r in rows)
         assert all(c in rows[-1] for c in ("cost/body_contact", "cost/gait_pattern"))
     assert float(_rows(tmp_path / "more")[-1]["cost/contact_velocity"]) > 0.001  # violated
+
+
+def test_a_reward_only_run_continues_under_constraints_and_the_continued_run_resumes(
+    reference_run, tmp_path
+):
+    """The engineering loop's two routes: a reward-only run with costs as weighted rewards
+    (``--cost-rewards``), then an IPO run continuing it with a constraint — every head fresh (the
+    reward-only parent never fitted its cost critic) and fitted before the first update; that
+    continued run, killed after a checkpoint and resumed, ends where the uninterrupted one does."""
+    from torchrl_cmdp.training.checkpoint import load_checkpoint
+
+    small = ["--eval-envs", "2", "--video", "false", "--probe-envs", "1"]
+    res = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", "ro", "--init-from",
+                              str(reference_run), "--algorithm", "trpo", "--budget-steps", "2048",
+                              "--cost-rewards", "gait_pattern=2", *small), env=_env(),
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    ro = _rows(tmp_path / "ro")
+    for r in ro:  # the penalty is −2 × the gait cost, logged as a reward term
+        assert math.isclose(float(r["reward/cost_penalty"]), -2 * float(r["cost/gait_pattern"]),
+                            rel_tol=1e-4, abs_tol=1e-6)  # fmt: skip
+    assert float(ro[-1]["cost/gait_pattern"]) > 0
+    child = ["--init-from", str(tmp_path / "ro"), "--constraints", "gait_pattern",
+             "--symmetry", "false", "--budget-steps", str(64 * 16 * 4), *small]  # fmt: skip
+    res = subprocess.run(_cmd("--output-dir", str(tmp_path), "--run-name", "ipo", *child),
+                         env=_env(), capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "fitted the new cost-critic heads ['gait_pattern']" in res.stdout
+    lineage = json.loads((tmp_path / "ipo" / "config.json").read_text())["lineage"]
+    assert (
+        lineage["parent"] == str(tmp_path / "ro")
+        and "body_contact" in lineage["constraints_removed"]
+    )
+    parent_heads = load_checkpoint(tmp_path / "ro" / "checkpoints" / "latest.pt")["cost_value"]
+    heads = load_checkpoint(tmp_path / "ipo" / "checkpoints" / "latest.pt")["cost_value"]
+    w = next(k for k in heads if k.endswith("heads.weight"))
+    assert heads[w].shape[0] == 1 and parent_heads[w].shape[0] == 10
+    assert all(float(r["nonfinite_updates"]) == 0 for r in _rows(tmp_path / "ipo"))
+
+    run = tmp_path / "killed"
+    proc = subprocess.Popen(_cmd("--output-dir", str(tmp_path), "--run-name", "killed", *child),
+                            env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if (run / "checkpoints" / "latest.pt").exists() and len(_rows(run)) >= 2:
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the continued run finished before it could be killed"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    at = load_checkpoint(run / "checkpoints" / "latest.pt")["iteration"]
+    res = subprocess.run([sys.executable, str(RECIPE), "--resume", str(run)], env=_env(),
+                         capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert f"at iteration {at} " in res.stdout and "fitted the new" not in res.stdout
+    _assert_same_metrics(tmp_path / "ipo", run)
