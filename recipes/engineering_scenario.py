@@ -16,7 +16,7 @@ Every run is ``recipes/ipo_teacher.py`` in a folder of its own under ``output_di
 runs are reused, a killed one resumes: run the same command again). Writes
 ``scenario.csv`` / ``report.md`` / ``scenario.png`` and one frame per run from its video.
 
-    python recipes/engineering_scenario.py                   # ≈ 75 min on 2 cores
+    python recipes/engineering_scenario.py                   # 1–2 h on 2 cores (the search decides)
     python recipes/engineering_scenario.py --preset smoke    # a minute: the plumbing only
 
 Deviations from the paper's toy task (which is RaiSim's tutorial): our three rewards (tracking of
@@ -66,7 +66,7 @@ class ScenarioConfig:
     """Where the scenario's run folders, table, plot and report go."""
     seed: int = 0
     """Seed of every run."""
-    base_steps: int = 6_000_000
+    base_steps: int = 5_000_000
     """Env steps of stage 0 (reward-only, from scratch: learn to walk forward)."""
     stage_steps: int = 2_000_000
     """Env steps of every later run (a constraint stage or a reward-search try)."""
