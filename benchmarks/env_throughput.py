@@ -88,7 +88,7 @@ def raw_rollout(core, inputs, out: tuple[np.ndarray, np.ndarray]) -> None:
     """``mujoco.rollout`` of the env's recorded ``(state, ctrl)`` calls, with the env's own
     arguments (models, datas, decimation) and output buffers ``out``: its physics and nothing else."""
     for state, ctrl in inputs:
-        core._rollout.rollout(core._models, core._datas, state, ctrl, skip_checks=True,
+        core.physics.rollout.rollout(core.physics.models, core.physics.datas, state, ctrl, skip_checks=True,
                               nstep=core.cfg.decimation, state=out[0], sensordata=out[1])  # fmt: skip
 
 
@@ -111,7 +111,7 @@ def time_env_and_replay(
     env = TransformedEnv(env, paper_cost_transform(env, fused=fused_costs))
     td = env.reset()
     td = run_steps(env, td, random_actions(env, 3, action_std))  # warm-up
-    rollout_fn = core._rollout.rollout
+    rollout_fn = core.physics.rollout.rollout
     m = core.model
     out = core.physics.out_state.copy(), core.physics.out_sens.copy()
     env_rates, raw_rates, ratios, recorded = [], [], [], []
@@ -123,11 +123,11 @@ def time_env_and_replay(
     for _ in range(rounds):
         recorded.clear()
         actions = random_actions(env, steps, action_std)
-        core._rollout.rollout = recording
+        core.physics.rollout.rollout = recording
         t = time.perf_counter()
         td = run_steps(env, td, actions)
         env_rate = cfg.num_envs * steps / (time.perf_counter() - t)
-        core._rollout.rollout = rollout_fn
+        core.physics.rollout.rollout = rollout_fn
         t = time.perf_counter()
         raw_rollout(core, recorded, out)  # identical physics work, nothing else
         raw_rate = cfg.num_envs * steps / (time.perf_counter() - t)
@@ -142,7 +142,7 @@ def time_env_and_replay(
     t = time.perf_counter()
     for state, ctrl in sub:
         for i in range(cfg.num_envs):
-            mi = m if core._dr.models is None else core._dr.models[i]
+            mi = m if core.physics.env_models is None else core.physics.env_models[i]
             mujoco.mj_setState(mi, data, state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
             for k in range(cfg.decimation):
                 data.ctrl[:] = ctrl[i, k]
@@ -184,7 +184,7 @@ def _step_breakdown(env, steps: int, td, action_std: float) -> dict[str, float]:
         return f
 
     originals = [
-        (core._rollout, "rollout", timed(core._rollout, "rollout", "physics")),
+        (core.physics.rollout, "rollout", timed(core.physics.rollout, "rollout", "physics")),
         (core, "step", timed(core, "step", "core")),
         (base, "_step", timed(base, "_step", "base")),
         (cost, "compute_cost", timed(cost, "compute_cost", "cost")),
@@ -258,7 +258,7 @@ def _record_stack_io(env, td, actions) -> tuple[list, list, list]:
     ``_reset`` returned and the inputs of each step's ``mujoco.rollout`` call."""
     base = getattr(env, "base_env", env)
     core = base.core
-    step_fn, reset_fn, rollout_fn = base._step, base._reset, core._rollout.rollout
+    step_fn, reset_fn, rollout_fn = base._step, base._reset, core.physics.rollout.rollout
     steps_out, resets_out, physics_in = [], [], []
 
     def rec_step(t):
@@ -275,11 +275,11 @@ def _record_stack_io(env, td, actions) -> tuple[list, list, list]:
         physics_in.append((initial_state.copy(), ctrl.copy()))
         return rollout_fn(model, datas, initial_state, ctrl, **kw)
 
-    base._step, base._reset, core._rollout.rollout = rec_step, rec_reset, rec_rollout
+    base._step, base._reset, core.physics.rollout.rollout = rec_step, rec_reset, rec_rollout
     try:
         run_steps(env, td, actions)
     finally:
-        base._step, base._reset, core._rollout.rollout = step_fn, reset_fn, rollout_fn
+        base._step, base._reset, core.physics.rollout.rollout = step_fn, reset_fn, rollout_fn
     return steps_out, resets_out, physics_in
 
 

@@ -54,8 +54,7 @@ class LocomotionCore:
         N = config.num_envs
         #: the MuJoCo side (models, rollout, sensors' addresses); the names below are its parts
         self.physics = ph = LocomotionPhysics(config, self.spec)
-        self.tiles, self.model, self._floor, self.index = ph.tiles, ph.model, ph.floor, ph.index
-        self.nstate, self._rollout, self._datas = ph.nstate, ph.rollout, ph.datas
+        self.tiles, self.model, self.index, self.nstate = ph.tiles, ph.model, ph.index, ph.nstate
         self.trav_sum, self.trav_count = np.zeros(N), np.zeros(N, dtype=np.int64)
         m = self.model
         self.N, self.nj, self.nl = N, self.spec.n_joints, self.spec.n_legs
@@ -98,7 +97,6 @@ class LocomotionCore:
         self._dr = Randomizer(config.randomization, self)
         self.randomization = self._dr.nominal.copy()
         ph.use_env_models(self._dr.models)
-        self._models = ph.models
         self._obs_noise = observation_noise_scale(
             config.randomization.observation_noise, self.nj, self.nl, len(self.layout.history)
         )
@@ -180,7 +178,9 @@ class LocomotionCore:
         if (
             self.tiles is not None and state.get("tiles") is not None
         ):  # rebuilt from (type, stage, episode)
-            self.tiles.load_state_dict(state["tiles"], self.model, self._dr.models, self._floor)
+            self.tiles.load_state_dict(
+                state["tiles"], self.model, self._dr.models, self.physics.floor
+            )
 
     # ------------------------------------------------------------------ terrain
     @property
@@ -211,7 +211,7 @@ class LocomotionCore:
                 finished = self.trav_count[idx] > 0
                 scores = np.clip(self.trav_sum[idx] / np.maximum(self.trav_count[idx], 1), 0, 1)
                 self.tiles.new_episodes(idx, scores, finished, self.rng, self.model,
-                                        self._dr.models, self._floor)  # fmt: skip
+                                        self._dr.models, self.physics.floor)  # fmt: skip
             self.trav_sum[idx], self.trav_count[idx] = 0.0, 0
             st = np.tile(self._home_state, (n, 1))
             q = self.q_nominal + self.rng.uniform(-1, 1, (n, self.nj)) * self.cfg.init_noise

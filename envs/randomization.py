@@ -203,7 +203,7 @@ class Randomizer:
         self.dofs = core.index.qvel_adr
         self.acts = core.index.act_order
         self.feet = np.array([m.geom(g).id for g in core.spec.foot_geom_names])
-        self.floor = core._floor
+        self.floor = core.physics.floor
         self.nominal = RandomizationState(
             friction_loss=np.tile(m.dof_frictionloss[self.dofs], (N, 1)),
             damping=np.tile(m.dof_damping[self.dofs], (N, 1)),

@@ -165,7 +165,10 @@ def _rollout_frames(policy, config, *, seconds: float, seed: int, width: int, he
     cost_t = paper_cost_transform(base, constraints)
     env = TransformedEnv(base, Compose(cost_t, *(make_transforms() if make_transforms else ())))
     constraints = list(cost_t.constraints)
-    models = [core._dr.models[i] if core._dr.models is not None else core.model for i in range(n)]
+    models = [
+        core.physics.env_models[i] if core.physics.env_models is not None else core.model
+        for i in range(n)
+    ]
     renderers = {}
     frames: list[list[np.ndarray]] = [[] for _ in range(n)]
     rigs = [CameraRig(azimuth_offset=azimuth_offset) for _ in range(n)]

@@ -23,7 +23,7 @@ def _core(**kw):
 
 
 def _ray_heights(core, env, pts):
-    m = core.model if core._dr.models is None else core._dr.models[env]
+    m = core.model if core.physics.env_models is None else core.physics.env_models[env]
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     geomid = np.array([-1], dtype=np.int32)
@@ -144,7 +144,7 @@ def test_per_env_models_hold_only_their_own_tile_and_match_the_queries(curriculu
     rng = np.random.default_rng(1)
     heights = []
     for k in range(4):
-        m = core._dr.models[k]
+        m = core.physics.env_models[k]
         assert m.hfield_nrow[0] * m.hfield_ncol[0] == nx * ny  # one tile, not all N
         pts = rng.uniform(-3.5, 3.5, (12, 2))  # env k's own world, centred on its tile
         want = core.terrain_height(pts[None], rows=np.array([k]))[0]

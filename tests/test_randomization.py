@@ -19,13 +19,15 @@ def _core(dr, **kw):
 
 def test_everything_off_keeps_the_nominal_model_and_values():
     core = _core(DomainRandomization())
-    assert core._dr.models is None  # all envs step the one nominal model
+    assert core.physics.env_models is None  # all envs step the one nominal model
     r, m = core.randomization, core.model
     dofs, acts = core.index.qvel_adr, core.index.act_order
     np.testing.assert_array_equal(r.friction_loss, np.tile(m.dof_frictionloss[dofs], (N, 1)))
     np.testing.assert_array_equal(r.kp, np.tile(m.actuator_gainprm[acts, 0], (N, 1)))
     np.testing.assert_array_equal(r.kd, np.tile(-m.actuator_biasprm[acts, 2], (N, 1)))
-    assert (r.latency == 0).all() and (r.ground_friction == m.geom_friction[core._floor, 0]).all()
+    assert (r.latency == 0).all() and (
+        r.ground_friction == m.geom_friction[core.physics.floor, 0]
+    ).all()
 
 
 @pytest.mark.parametrize(
@@ -43,8 +45,13 @@ def test_everything_off_keeps_the_nominal_model_and_values():
 def test_each_model_property_is_what_mujoco_uses_in_each_env(field, value):
     core = _core(DomainRandomization(**{field: value}))
     base = envs.LocomotionCore(envs.LocomotionConfig(num_envs=1)).model
-    r, models = core.randomization, core._dr.models
-    dofs, acts, feet, floor = core.index.qvel_adr, core.index.act_order, core._dr.feet, core._floor
+    r, models = core.randomization, core.physics.env_models
+    dofs, acts, feet, floor = (
+        core.index.qvel_adr,
+        core.index.act_order,
+        core._dr.feet,
+        core.physics.floor,
+    )
     read = {
         "friction_loss": lambda m: m.dof_frictionloss[dofs],
         "damping": lambda m: m.dof_damping[dofs],
@@ -83,7 +90,7 @@ def test_randomised_pd_gains_produce_the_sampled_actuator_force():
     core = _core(DomainRandomization(kp_scale=(0.6, 1.4), kd_scale=(0.6, 1.4)))
     r, acts, dofs = core.randomization, core.index.act_order, core.index.qvel_adr
     for i in range(N):
-        m = core._dr.models[i]
+        m = core.physics.env_models[i]
         d = mujoco.MjData(m)
         mujoco.mj_setState(m, d, core.state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
         d.qvel[dofs] = 0.3
@@ -108,7 +115,7 @@ def test_the_simulation_steps_each_env_with_its_own_model():
         ctrl = core._ctrl.copy()  # the PD targets of each substep
         for i in range(N):
             ends = []
-            for m in (core._dr.models[i], core.model):
+            for m in (core.physics.env_models[i], core.model):
                 d = mujoco.MjData(m)
                 mujoco.mj_setState(m, d, start[i], full)
                 for k in range(core.cfg.decimation):
@@ -186,10 +193,11 @@ def test_state_roundtrip_with_randomisation_restores_models():
     other.load_state_dict(snap)
     for i in range(N):
         np.testing.assert_array_equal(
-            other._dr.models[i].actuator_gainprm, core._dr.models[i].actuator_gainprm
+            other.physics.env_models[i].actuator_gainprm,
+            core.physics.env_models[i].actuator_gainprm,
         )
         np.testing.assert_array_equal(
-            other._dr.models[i].geom_friction, core._dr.models[i].geom_friction
+            other.physics.env_models[i].geom_friction, core.physics.env_models[i].geom_friction
         )
     a = np.random.default_rng(1).normal(0, 0.3, (N, core.nj))
     np.testing.assert_array_equal(core.step(a)["observation"], other.step(a)["observation"])
