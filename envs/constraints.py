@@ -124,8 +124,9 @@ def register_constraint(
         ...     return OutOfRangeFraction(("signals", "joint_pos"), q0 - lim, q0 + lim, reduce="any")
         >>> register_constraint(ProbabilisticConstraint("abduction_range", 0.05), abduction_range,
         ...                     replace=True)
-        >>> available_constraints("go1").names[-2:]
-        ['abduction_range', 'symmetry']
+        >>> names = available_constraints("go1").names  # (other registrations may be there too)
+        >>> "abduction_range" in names, names[-1]
+        (True, 'symmetry')
     """
     if not isinstance(constraint, Constraint) or constraint.kind == "policy":
         raise TypeError(

@@ -91,6 +91,11 @@ def test_register_constraint_refuses_what_it_cannot_use():
         envs.register_constraint(envs.paper_constraints("go1")["symmetry"], term)
     with pytest.raises(TypeError, match=r"^register_constraint: term for 'x' must be a CostTerm"):
         envs.register_constraint(ProbabilisticConstraint("x", 0.1), 3.0)
+    from envs.constraints import _REGISTERED
+
     envs.register_constraint(ProbabilisticConstraint("twice", 0.1), term, replace=True)
-    with pytest.raises(ValueError, match=r"^register_constraint: 'twice' is registered already"):
-        envs.register_constraint(ProbabilisticConstraint("twice", 0.1), term)
+    try:
+        with pytest.raises(ValueError, match=r"^register_constraint: 'twice' is registered"):
+            envs.register_constraint(ProbabilisticConstraint("twice", 0.1), term)
+    finally:
+        del _REGISTERED["twice"]  # the registry is global: leave it as found
