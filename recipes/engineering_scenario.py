@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 from collections.abc import Callable
@@ -142,11 +143,11 @@ def train(cfg: ScenarioConfig, out: Path, run: Run, steps: int) -> dict[str, flo
     if not (folder / "eval.json").is_file():
         if (folder / "checkpoints" / "latest.pt").is_file():
             cmd = [sys.executable, str(TEACHER), "--resume", str(folder)]
-        else:
+        else:  # never started, or killed before its first checkpoint: start it afresh
+            shutil.rmtree(folder, ignore_errors=True)
             parent = ["--init-from", str(out / run.parent)] if run.parent else []
             cmd = [sys.executable, str(TEACHER), *task_flags(cfg), "--budget-steps", str(steps),
                    "--output-dir", str(out), "--run-name", run.name, *parent, *run.flags]  # fmt: skip
-        folder.mkdir(parents=True, exist_ok=True)
         with open(out / f"{run.name}.log", "w") as log:
             res = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT)
         if res.returncode != 0:
