@@ -89,6 +89,9 @@ class ScenarioConfig:
     """Episode length of each run's scenario evaluation (s)."""
     video: bool = True
     """Render each run's video (and take its frame for the report)."""
+    report_only: bool = False
+    """Train nothing: write the report from the runs finished so far (the scenario stops at the
+    first unfinished run, and the report says so)."""
     preset: str = "default"
     """``default`` or ``smoke`` (tiny runs: checks the plumbing, not the behaviour)."""
 
@@ -137,10 +140,13 @@ def task_flags(cfg: ScenarioConfig) -> list[str]:
     ]  # fmt: skip
 
 
-def train(cfg: ScenarioConfig, out: Path, run: Run, steps: int) -> dict[str, float]:
-    """Trains ``run`` (or reuses / resumes its folder) and returns its figures."""
+def train(cfg: ScenarioConfig, out: Path, run: Run, steps: int) -> dict[str, float] | None:
+    """Trains ``run`` (or reuses / resumes its folder) and returns its figures; ``None`` when
+    it is unfinished and ``cfg.report_only`` forbids training."""
     folder = out / run.name
     if not (folder / "eval.json").is_file():
+        if cfg.report_only:
+            return None
         if (folder / "checkpoints" / "latest.pt").is_file():
             cmd = [sys.executable, str(TEACHER), "--resume", str(folder)]
         else:  # never started, or killed before its first checkpoint: start it afresh
@@ -222,7 +228,8 @@ def reward_search(
     skip one the accepted policy already meets; else try ``first_weight``, × ``weight_factor``
     while its figure misses the goal, ÷ √``weight_factor`` when the forward speed falls below
     ``floor``; accept the first try that meets both (its policy and weights carry on), give up
-    after ``max_tries``. Every try continues the accepted policy. Returns the tries in order."""
+    after ``max_tries``. Every try continues the accepted policy. Returns the tries in order
+    (up to the first one ``train_try`` returns ``None`` for: unfinished, not counted)."""
     accepted, weights, tries = base, {}, []
     for name, limit, _ in BEHAVIOURS:
         if met(accepted.figures, name, limit):
@@ -235,8 +242,10 @@ def reward_search(
             change = ", ".join(f"k_{n}={v:.3g}" for n, v in trial.items())
             run = Run(f"reward{len(tries) + 1}_{name}_w{w:.3g}", "reward-only", change, flags,
                       accepted.name)  # fmt: skip
-            tries.append(run)
             f = train_try(run)
+            if f is None:  # unfinished (report only): the search stops here
+                return tries
+            tries.append(run)
             run.figures = f
             if f["forward_speed"] < floor:
                 run.change += " → speed drops: smaller"
@@ -257,14 +266,17 @@ def main(argv: list[str] | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     lock = RunFolder(out)  # one scenario process per folder (its runs have their own locks)
     lock.lock()
-    meta = {"config": asdict(cfg), **run_metadata(), "seed": cfg.seed}
-    (out / "config.json").write_text(json.dumps(meta, indent=2))
+    if not cfg.report_only:  # (a report-only pass keeps the training's record)
+        meta = {"config": asdict(cfg), **run_metadata(), "seed": cfg.seed}
+        (out / "config.json").write_text(json.dumps(meta, indent=2))
     runs: list[Run] = []
+    pending: list[str] = []  # (report only) the first unfinished run of each route
     bar = tqdm(total=1 + len(BEHAVIOURS), desc="constraint route", unit="run")
 
     # stage 0: the two-reward policy (here: our reward terms), reward-only
     base = Run("stage0_reward_only", "both", "initial configuration", ["--algorithm", "trpo"])
-    train(cfg, out, base, cfg.base_steps)
+    if train(cfg, out, base, cfg.base_steps) is None:
+        raise SystemExit(f"{out}: stage 0 is unfinished; nothing to report yet")
     runs.append(base)
     bar.update()
     floor = cfg.speed_floor * base.figures["forward_speed"]
@@ -276,7 +288,9 @@ def main(argv: list[str] | None = None) -> Path:
         flags = ["--algorithm", "ipo-trpo", "--symmetry", "false", "--constraints",
                  *[n for n, _ in added], *[a for n, d in added for a in ("--limit", f"{n}={d:g}")]]  # fmt: skip
         run = Run(f"stage{k}_{name}", "constraints", f"+ {name} ≤ {limit:g} {unit}", flags, parent)
-        train(cfg, out, run, cfg.stage_steps)
+        if train(cfg, out, run, cfg.stage_steps) is None:
+            pending.append(run.name)
+            break
         runs.append(run)
         parent = run.name
         bar.update()
@@ -285,22 +299,27 @@ def main(argv: list[str] | None = None) -> Path:
     # the reward-only route: search each behaviour's coefficient, continuing the accepted policy
     bar = tqdm(total=len(BEHAVIOURS) * cfg.max_tries, desc="reward-only search", unit="run")
 
-    def train_try(run: Run) -> dict[str, float]:
+    def train_try(run: Run) -> dict[str, float] | None:
         bar.update()
-        return train(cfg, out, run, cfg.stage_steps)
+        f = train(cfg, out, run, cfg.stage_steps)
+        if f is None:
+            pending.append(run.name)
+        return f
 
     searched = reward_search(cfg, base, floor, train_try)
     bar.close()
     runs += searched
     tries = len(searched)
 
-    write_report(cfg, out, runs, floor, tries)
+    write_report(cfg, out, runs, floor, tries, pending)
     print(f"scenario: {out / 'report.md'}")
     return out
 
 
 # ----------------------------------------------------------------------------- report
-def write_report(cfg: ScenarioConfig, out: Path, runs: list[Run], floor: float, tries: int) -> None:
+def write_report(
+    cfg: ScenarioConfig, out: Path, runs: list[Run], floor: float, tries: int, pending: list[str]
+) -> None:
     import csv
 
     import matplotlib
@@ -377,6 +396,12 @@ def write_report(cfg: ScenarioConfig, out: Path, runs: list[Run], floor: float, 
         + ").",
         "- the paper (Raibo, its toy task): 3 constraint runs vs 9 coefficient searches.",
     ]
+    if pending:
+        lines[2:2] = [
+            f"**Incomplete**: {', '.join(f'`{n}`' for n in pending)} not finished yet (the counts "
+            "below are so far); run the command again to continue.",
+            "",
+        ]
     (out / "report.md").write_text("\n".join(lines) + "\n")
 
     fig, axes = plt.subplots(1, 1 + len(BEHAVIOURS), figsize=(16, 3.6))

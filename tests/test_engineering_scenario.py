@@ -74,6 +74,27 @@ def test_a_behaviour_already_met_costs_no_run(tmp_path):
     assert es.reward_search(es.ScenarioConfig(output_dir=str(tmp_path)), base, 0.9, None) == []
 
 
+def test_the_search_stops_at_the_first_unfinished_try(tmp_path):
+    es = _recipe()
+    base = es.Run("stage0", "both", "initial", [])
+    base.figures = {"forward_speed": 1.0, "body_contact": 0.3, "contact_velocity": 0.0,
+                    "gait_pattern": 0.0}  # fmt: skip
+    calls = []
+
+    def respond(run):  # two finished tries (both still too much), then an unfinished one
+        calls.append(run.name)
+        return None if len(calls) == 3 else {**base.figures, "body_contact": 0.2}
+
+    tries = es.reward_search(es.ScenarioConfig(output_dir=str(tmp_path)), base, 0.9, respond)
+    assert [t.name for t in tries] == calls[:2] and len(calls) == 3
+
+
+def test_report_only_needs_a_finished_stage_0(tmp_path):
+    es = _recipe()
+    with pytest.raises(SystemExit, match="stage 0 is unfinished; nothing to report yet"):
+        es.main(["--output-dir", str(tmp_path), "--report-only", "true"])
+
+
 @pytest.mark.slow
 def test_the_smoke_scenario_writes_its_report_and_reuses_finished_runs(tmp_path):
     import subprocess
@@ -93,3 +114,12 @@ def test_the_smoke_scenario_writes_its_report_and_reuses_finished_runs(tmp_path)
     assert again.returncode == 0, again.stderr[-2000:]
     assert {p: p.stat().st_mtime for p in tmp_path.glob("*.log")} == logs  # nothing retrained
     assert (tmp_path / "report.md").read_text() == report
+    # a run unfinished (its evaluation gone): report only stops there and says so
+    last = sorted(tmp_path.glob("reward*_*/eval.json"))[-1]
+    last.unlink()
+    partial = subprocess.run([*cmd, "--report-only", "true"], capture_output=True, text=True,
+                             timeout=300)  # fmt: skip
+    assert partial.returncode == 0, partial.stderr[-2000:]
+    text = (tmp_path / "report.md").read_text()
+    assert f"**Incomplete**: `{last.parent.name}` not finished yet" in text
+    assert f"`{last.parent.name}` |" not in text  # not a row of the table
