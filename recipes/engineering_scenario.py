@@ -183,8 +183,7 @@ def figures(cfg: ScenarioConfig, folder: Path) -> dict[str, float]:
     fwd = next(p for p in probes if (p["cmd_vx"], p["cmd_vy"], p["cmd_wz"]) == (SPEED, 0.0, 0.0))
     out = {"forward_speed": fwd["v_x"], "falls": fwd["falls"]}
     out.update({name: ev[f"cost/{name}"] for name, _, _ in BEHAVIOURS})
-    steps = json.loads((folder / "eval.json").read_text())
-    out["env_steps"] = float(_last_row(folder).get("env_steps", steps.get("env_steps", 0)))
+    out["env_steps"] = float(_last_row(folder).get("env_steps", "nan"))  # trained, not evaluated
     return out
 
 
