@@ -47,7 +47,7 @@ from envs.evaluation import evaluate_policy  # noqa: E402
 from legged.runs import load_run  # noqa: E402
 from torchrl_cmdp.training.checkpoint import run_metadata  # noqa: E402
 from torchrl_cmdp.training.configs import parse_config  # noqa: E402
-from torchrl_cmdp.training.runs import RunFolder  # noqa: E402
+from torchrl_cmdp.training.runs import MetricsLog, RunFolder  # noqa: E402
 
 TEACHER = Path(__file__).resolve().parent / "ipo_teacher.py"
 SPEED = 1.0  # the held forward command (m/s): the paper's "faster than 1 m/s", one of the probes
@@ -183,16 +183,9 @@ def figures(cfg: ScenarioConfig, folder: Path) -> dict[str, float]:
     fwd = next(p for p in probes if (p["cmd_vx"], p["cmd_vy"], p["cmd_wz"]) == (SPEED, 0.0, 0.0))
     out = {"forward_speed": fwd["v_x"], "falls": fwd["falls"]}
     out.update({name: ev[f"cost/{name}"] for name, _, _ in BEHAVIOURS})
-    out["env_steps"] = float(_last_row(folder).get("env_steps", "nan"))  # trained, not evaluated
+    trained = MetricsLog(folder / "metrics.csv", torchrl_loggers=False).last  # (not the eval's)
+    out["env_steps"] = trained.get("env_steps", float("nan"))
     return out
-
-
-def _last_row(folder: Path) -> dict[str, str]:
-    import csv
-
-    with open(folder / "metrics.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    return rows[-1] if rows else {}
 
 
 def frame(folder: Path, png: Path, at_s: float = 3.0) -> bool:
