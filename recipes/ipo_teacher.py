@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> Path:
                 # by constraint name: the run may add, drop or re-limit constraints; a
                 # reward-only parent never fitted its cost critic, so every head starts fresh
                 if source.algorithm in REWARD_ONLY:
-                    fresh_heads = [] if reward_only else list(constraints.measured.names)
+                    fresh_heads = list(constraints.measured.names)
                 else:
                     fresh_heads = cost_value.load_state_dict_by_name(
                         ck["cost_value"], parent.measured.names, constraints.measured.names
