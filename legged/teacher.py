@@ -93,12 +93,12 @@ def teacher_task(**overrides) -> envs.LocomotionConfig:
     * ``k_tracking`` 30 (paper 10): with 10 the torque term outweighs what a first lateral step
       earns, and the walker never learns one;
     * ``torque_scale`` 0.5: s_τ 0.5 learned faster than 1 on Go1;
-    * ``command_focus`` 0.75 (not in the paper): with the paper's draws no run learned lateral
-      walking (``envs.command_curriculum.CommandFocus``);
+    * ``command_focus`` 1.0 (not in the paper): with the paper's draws no run learned lateral
+      walking; 1.0 moved v_y earlier than 0.75 (``envs.command_curriculum.CommandFocus``);
     * ``num_envs`` 512 and ``terrain_curriculum`` "curriculum" (used once ``terrain`` is
       generated; on flat ground the env gets "off").
     """
-    base = dict(num_envs=512, k_tracking=30.0, torque_scale=0.5, command_focus=0.75,
+    base = dict(num_envs=512, k_tracking=30.0, torque_scale=0.5, command_focus=1.0,
                 terrain_curriculum="curriculum")  # fmt: skip
     return envs.LocomotionConfig(**{**base, **overrides})
 
@@ -137,8 +137,9 @@ class TeacherConfig:
     max_kl: float = 0.02
     """Trust region δ (TRPO-based methods); the runs' steps were accepted at full length, so δ
     bounds the step (evidence: benchmarks/results/teacher_default/README.md, "Why the defaults")."""
-    fvp_subsample: float = 0.2
-    """Fraction of the batch used for Fisher-vector products (TRPO-based methods)."""
+    fvp_subsample: float = 0.1
+    """Fraction of the batch used for Fisher-vector products (TRPO-based methods; 0.1 with the
+    cheaper update below, as fast per env step as 0.2: "Why the defaults")."""
     cg_iters: int = 10
     """Conjugate-gradient iterations (TRPO-based methods)."""
     ppo_epochs: int = 5
@@ -151,9 +152,11 @@ class TeacherConfig:
     """PPO clip range (first-order methods)."""
     critic_lr: float = 1e-3
     """Adam learning rate of the value and cost critics."""
-    critic_epochs: int = 5
-    """Critic regression passes per iteration (the largest part of the update; 2 passes were not
-    better per seed: benchmarks/results/teacher_default/README.md, "Why the defaults")."""
+    critic_epochs: int = 2
+    """Critic regression passes per iteration (was 5: with 2, 0.1 of the batch for the Fisher
+    products and 1024 symmetry states, learning per env step was level, 0.095 vs 0.094 at 27 M,
+    and an iteration 12 % cheaper: benchmarks/results/teacher_default/README.md, "Why the
+    defaults")."""
     critic_minibatch: int = 4096
     """Critic minibatch size."""
     stagger_episodes: bool = True
@@ -231,8 +234,9 @@ class TeacherConfig:
     update_threads: int = 2
     """Torch threads of the update (collection runs torch on 1 thread: MuJoCo's rollout threads
     own the cores then; measured here the update takes 1.2 s on 2 threads vs 2.2 s on 1)."""
-    symmetry_samples: int = 2048
-    """States per batch on which the symmetry cost is estimated (all: 0)."""
+    symmetry_samples: int = 1024
+    """States per batch on which the symmetry cost is estimated (all: 0; was 2048, see
+    ``critic_epochs``)."""
     init_from: str = ""
     """A run folder whose checkpoint initialises the actor and both critics (fine-tuning: other
     terrain, limits or rewards); the optimiser, thresholds and env start fresh. Empty: from

@@ -23,7 +23,7 @@ def test_nested_fields_are_flat_flags_and_the_outer_names_win():
     assert (cfg.num_envs, cfg.task.num_envs, cfg.task.seed) == (64, 64, 3)
     assert cfg.task.tracking_weights == (1.0, 4.0, 1.0)
     # untouched task fields keep the teacher's defaults, not LocomotionConfig's
-    assert (cfg.task.torque_scale, cfg.task.command_focus) == (0.5, 0.75)
+    assert (cfg.task.torque_scale, cfg.task.command_focus) == (0.5, 1.0)
     assert envs.LocomotionConfig().torque_scale == 1.0
 
 
