@@ -64,6 +64,19 @@ def test_gaussian_actor_std_is_state_independent_and_log_prob_is_normal():
     torch.testing.assert_close(td["action_log_prob"], ref)
 
 
+def test_gaussian_actor_normalizes_its_concatenated_inputs():
+    actor = make_gaussian_actor(["a", "b"], 5, 2, num_cells=[16], normalize_inputs=True)
+    a, b = torch.randn(500, 2) * 4 + 3, torch.randn(500, 3) * 0.01 - 1
+    assert update_running_normalizers(actor, x=torch.cat([a, b], -1)) == 1
+    out = actor(TensorDict({"a": a[:7], "b": b[:7]}, [7]))
+    x = torch.cat([a, b], -1)
+    # by hand: the population moments of every sample the normaliser saw, ε = 1e-2
+    z = (x[:7] - x.mean(0)) / (x.var(0, unbiased=False).sqrt() + 1e-2)
+    head = actor.module[0].module.module  # ProbabilisticActor → TensorDictModule → NormalizedInputs
+    torch.testing.assert_close(out["loc"], head(z.clamp(-10, 10))[0], rtol=1e-5, atol=1e-6)
+    assert out["loc"].abs().max() > 0  # (the head is not zero: the comparison can fail)
+
+
 def test_teacher_latent_is_encoder_of_privileged_state():
     actor = TeacherActor(
         obs_dim=10, privileged_dim=6, action_dim=3, latent_dim=4, encoder_cells=[8]

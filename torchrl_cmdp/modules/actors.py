@@ -12,7 +12,7 @@ from torch import nn
 from torchrl.modules import MLP, GRUModule, IndependentNormal, ProbabilisticActor
 
 from torchrl_cmdp.modules._inputs import cat_inputs
-from torchrl_cmdp.modules.normalization import RunningNormalizer
+from torchrl_cmdp.modules.normalization import NormalizedInputs, RunningNormalizer
 
 __all__ = [
     "ConcatInputs",
@@ -165,19 +165,29 @@ def make_gaussian_actor(
     activation_class: type[nn.Module] = nn.ELU,
     init_std: float = 0.3,
     min_std: float = 1e-4,
+    normalize_inputs: bool = False,
     spec=None,
 ) -> ProbabilisticActor:
     """A torchrl ``ProbabilisticActor``: Normal(MLP(in_keys), exp(log_std)) with log-prob output.
+
+    With ``normalize_inputs`` the concatenated inputs pass through a :class:`RunningNormalizer`
+    first; update it (and any critic's on the same inputs) after each policy update with
+    ``update_running_normalizers(actor, critic, x=torch.cat([td[k] for k in in_keys], -1))``.
 
     Examples:
         >>> from tensordict import TensorDict
         >>> actor = make_gaussian_actor(["observation"], 5, 2, num_cells=[16])
         >>> actor(TensorDict({"observation": torch.randn(3, 5)}, [3]))["action"].shape
         torch.Size([3, 2])
+        >>> from torchrl_cmdp.modules import update_running_normalizers
+        >>> actor = make_gaussian_actor("observation", 5, 2, num_cells=[16], normalize_inputs=True)
+        >>> update_running_normalizers(actor, x=torch.randn(100, 5) * 3 + 1)
+        1
     """
     in_keys = [in_keys] if isinstance(in_keys, str) else list(in_keys)
     head = GaussianHead(in_features, action_dim, num_cells, activation_class, init_std, min_std)
-    module = TensorDictModule(ConcatInputs(head), in_keys=in_keys, out_keys=["loc", "scale"])
+    net = NormalizedInputs(head, in_features) if normalize_inputs else ConcatInputs(head)
+    module = TensorDictModule(net, in_keys=in_keys, out_keys=["loc", "scale"])
     return ProbabilisticActor(**_probabilistic(module, spec))
 
 

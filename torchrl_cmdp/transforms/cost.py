@@ -10,6 +10,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
+from torchrl.envs.batched_envs import BatchedEnvBase
 
 from torchrl_cmdp.constraints import ConstraintSet, ProbabilisticConstraint
 from torchrl_cmdp.transforms.terms import CostKeyError, CostTerm, Signal, _key_str, check_terms
@@ -251,8 +252,19 @@ class SafetyVelocityCost(CostTransform):
         if parent is None:
             return
         base = getattr(parent, "base_env", parent)
-        keys = [k for k in self.terms[0].in_keys if k not in base.observation_spec.keys()]
-        if keys and hasattr(base, "set_info_dict_reader"):
+        if isinstance(base, BatchedEnvBase):
+            # its sub-envs' info readers are out of reach from here (and an unstarted batched
+            # env answers attribute lookups by starting itself: a RecursionError)
+            raise ValueError(
+                f"SafetyVelocityCost: on a batched env ({type(base).__name__}) the velocities "
+                "are in each sub-env's info; put the transform inside each sub-env, e.g. "
+                f"SerialEnv(n, lambda: TransformedEnv(GymEnv({self.robot!r}-v5), "
+                f"SafetyVelocityCost({self.robot!r}-v5))), or step the agents batched with "
+                f"envs.BatchedGymAgent({self.robot!r}, n)."
+            )
+        have = set(base.observation_spec.keys(True)) | set(base.full_reward_spec.keys(True))
+        keys = [k for k in self.terms[0].in_keys if k not in have]
+        if keys and getattr(type(base), "set_info_dict_reader", None) is not None:
             from torchrl.envs.libs.gym import default_info_dict_reader
 
             spec = Composite({k: Unbounded(shape=(), dtype=torch.float64) for k in keys})
