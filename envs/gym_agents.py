@@ -300,9 +300,7 @@ class BatchedGymAgent(EnvBase):
             vel = ((qpos[:, 0] - self._qpos(self.state)[:, 0]) / self.dt)[:, None]
         healthy = a.healthy(qpos, qvel)
         finite = np.isfinite(after).all(1)
-        reward = (
-            vel[:, 0] + a.healthy_reward * healthy - a.ctrl_cost_weight * (action**2).sum(1)
-        )
+        reward = vel[:, 0] + a.healthy_reward * healthy - a.ctrl_cost_weight * (action**2).sum(1)
         self.state = after
         self.elapsed += 1
         terminated = ~healthy | ~finite  # a blown-up simulation ends its episode

@@ -32,8 +32,7 @@ from torchrl.modules import MLP, ValueOperator
 import envs
 from torchrl_cmdp import ConstraintSet
 from torchrl_cmdp.modules import MultiHeadCostValue, NormalizedInputs, PopArtOutput, TeacherActor
-from torchrl_cmdp.objectives import CPOLoss, IPOLoss, P3OLoss, PPOLagLoss
-from torchrl_cmdp.optim import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater
+from torchrl_cmdp.training.algorithms import ALGORITHMS, make_policy_optimiser
 from torchrl_cmdp.training.configs import check_fields, run_field_rules
 from torchrl_cmdp.transforms import CostPenalty
 
@@ -51,10 +50,6 @@ __all__ = [
     "task_layout",
     "teacher_task",
 ]
-
-ALGORITHMS = ("ipo-trpo", "ipo-ppo", "cpo", "p3o", "ppo-lag", "trpo", "ppo")
-#: the algorithms that optimise the reward alone (costs are measured, never fitted or bounded)
-REWARD_ONLY = ("trpo", "ppo")
 
 
 def import_plugins(plugins: tuple[str, ...]) -> None:
@@ -516,46 +511,18 @@ def make_optimiser(
 ):
     """The policy loss and its updater for ``cfg.algorithm``, and the policy constraints' costs
     ``{name: cost}`` (symmetry; optimised by the IPO methods, measured for every algorithm)."""
-    algo = cfg.algorithm
-    reward_only = algo in REWARD_ONLY
-    cs = ConstraintSet([], allow_empty=True) if reward_only else constraints
-    common = dict(gamma=cfg.gamma, critic_network=value)
-    if not reward_only:
-        common["cost_critic_network"] = cost_value
     # the policy constraints' costs (symmetry): measured for every algorithm, optimised by IPO
     policy_costs = envs.paper_policy_costs(
         envs.get_robot(cfg.robot), layout, constraints, cfg.symmetry_samples or None
     )
-    if not algo.startswith("ipo"):
-        cs = cs.measured
-    ipo_costs = policy_costs if cs.policy else None  # the IPO losses bound what the set holds
-    first_order = dict(lr=cfg.policy_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches)
-    trust = dict(max_kl=cfg.max_kl, fvp_subsample=cfg.fvp_subsample, cg_iters=cfg.cg_iters)
-    if algo in ("ipo-trpo", "trpo"):
-        loss = IPOLoss(
-            actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha,
-            policy_costs=ipo_costs, **common,
-        )  # fmt: skip
-        updater = TrustRegionUpdater(loss, **trust)
-    elif algo in ("ipo-ppo", "ppo"):
-        loss = IPOLoss(
-            actor, cs, barrier_t=cfg.barrier_t, alpha=cfg.alpha,
-            policy_costs=ipo_costs,
-            clip_epsilon=cfg.clip_epsilon, **common,
-        )  # fmt: skip
-        updater = FirstOrderUpdater(loss, **first_order)
-    elif algo == "cpo":
-        loss = CPOLoss(actor, cs, **common)
-        updater = CPOUpdater(loss, **trust)
-    elif algo == "p3o":
-        loss = P3OLoss(actor, cs, clip_epsilon=cfg.clip_epsilon, **common)
-        updater = FirstOrderUpdater(loss, **first_order)
-    elif algo == "ppo-lag":
-        loss = PPOLagLoss(actor, cs, clip_epsilon=cfg.clip_epsilon, **common)
-        updater = FirstOrderUpdater(loss, **first_order)
-    else:
-        raise ValueError(f"TeacherConfig: 'algorithm' must be one of {ALGORITHMS}, got {algo!r}.")
-    loss.make_value_estimator(lmbda=cfg.lmbda)
+    loss, updater = make_policy_optimiser(
+        cfg.algorithm, actor, constraints, value=value,
+        cost_value=cost_value,
+        gamma=cfg.gamma, lmbda=cfg.lmbda, barrier_t=cfg.barrier_t, alpha=cfg.alpha,
+        max_kl=cfg.max_kl, fvp_subsample=cfg.fvp_subsample, cg_iters=cfg.cg_iters,
+        lr=cfg.policy_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
+        clip_epsilon=cfg.clip_epsilon, policy_costs=policy_costs,
+    )  # fmt: skip
     return loss, updater, policy_costs
 
 

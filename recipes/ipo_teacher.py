@@ -30,7 +30,6 @@ choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where inst
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from torch import nn  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
@@ -39,7 +38,6 @@ from envs.evaluation import evaluate_policy, tracking_error_parts  # noqa: E402
 from envs.report import constraint_line, write_report  # noqa: E402
 from legged.teacher import (  # noqa: E402
     PRESETS,
-    REWARD_ONLY,
     TeacherConfig,
     make_agent,
     make_constraints,
@@ -51,6 +49,8 @@ from legged.teacher import (  # noqa: E402
 )
 from torchrl_cmdp.modules import update_running_normalizers  # noqa: E402
 from torchrl_cmdp.objectives import PPOLagLoss, ValueAndCostCriticLoss  # noqa: E402
+from torchrl_cmdp.optim.critic_fit import CriticFitter  # noqa: E402
+from torchrl_cmdp.training.algorithms import REWARD_ONLY  # noqa: E402
 from torchrl_cmdp.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_cmdp.training.configs import load_config, parse_config  # noqa: E402
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
@@ -67,20 +67,6 @@ def collect(env, actor, td, steps: int):
             step_td, td = env.step_and_maybe_reset(td)
             out.append(step_td)
     return torch.stack(out, dim=1).contiguous(), td
-
-
-def fit_critics(critic_loss, critic_opt, batch, cfg: TeacherConfig) -> float:
-    flat = batch.reshape(-1).select(*critic_loss.in_keys)  # 4 of the batch's 45 entries
-    last = 0.0
-    for _ in range(cfg.critic_epochs):
-        for idx in torch.randperm(flat.numel()).split(cfg.critic_minibatch):
-            critic_opt.zero_grad()
-            total = critic_loss.total(critic_loss(flat[idx]))
-            total.backward()
-            nn.utils.clip_grad_norm_(critic_opt.param_groups[0]["params"], 1.0)
-            critic_opt.step()
-            last = float(total.detach())
-    return last
 
 
 # ----------------------------------------------------------------------------- main
@@ -103,6 +89,8 @@ def main(argv: list[str] | None = None) -> Path:
         [] if reward_only else list(cost_value.parameters())
     )
     critic_opt = torch.optim.Adam(critic_params, lr=cfg.critic_lr)
+    critics = CriticFitter(critic_loss, critic_opt, epochs=cfg.critic_epochs,
+                           minibatch=cfg.critic_minibatch)  # fmt: skip
     policy_opt = getattr(updater, "optimizer", None)
 
     frames = cfg.num_envs * cfg.steps_per_iteration
@@ -230,7 +218,7 @@ def main(argv: list[str] | None = None) -> Path:
         if fresh_heads and not reward_only:  # new heads predict nothing yet: fit them first
             for _ in range(3):  # (targets bootstrap from the head itself: a few passes)
                 loss.estimate_advantages(batch)
-                fit_critics(critic_loss, critic_opt, batch, cfg)
+                critics.fit(batch)
             tqdm.write(f"fitted the new cost-critic heads {fresh_heads} before the first update")
             fresh_heads = []
         loss.estimate_advantages(batch)
@@ -242,7 +230,7 @@ def main(argv: list[str] | None = None) -> Path:
         if isinstance(loss, PPOLagLoss):
             loss.update_multipliers(batch)
         t_policy = time.perf_counter()
-        critic_total = fit_critics(critic_loss, critic_opt, batch, cfg)
+        critic_total = critics.fit(batch)
         t_critic = time.perf_counter()
         try:
             finite = guard.check(critic_loss=critic_total)

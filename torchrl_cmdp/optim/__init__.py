@@ -32,9 +32,15 @@ from torchrl_cmdp.optim.line_search import (
     backtracking_line_search,
 )
 from torchrl_cmdp.optim.protocols import BarrierLoss, ConstrainedSurrogateLoss, PolicyLoss
-from torchrl_cmdp.optim.updaters import CPOUpdater, FirstOrderUpdater, TrustRegionUpdater
+from torchrl_cmdp.optim.updaters import (
+    UPDATE_DIAGNOSTICS,
+    CPOUpdater,
+    FirstOrderUpdater,
+    TrustRegionUpdater,
+)
 
 __all__ = [
+    "UPDATE_DIAGNOSTICS",
     "PolicyLoss",
     "BarrierLoss",
     "ConstrainedSurrogateLoss",

@@ -28,7 +28,11 @@ from torchrl_cmdp.optim.protocols import (
     require,
 )
 
-__all__ = ["TrustRegionUpdater", "CPOUpdater", "FirstOrderUpdater"]
+__all__ = ["TrustRegionUpdater", "CPOUpdater", "FirstOrderUpdater", "UPDATE_DIAGNOSTICS"]
+
+#: what every updater's ``step()`` reports (each adds its own: step fraction, CG products, ...):
+#: whether the step was taken, the batch KL from the policy that collected it, the objective
+UPDATE_DIAGNOSTICS = ("accepted", "kl", "objective")
 
 
 def _objective(out) -> Tensor:
@@ -292,6 +296,7 @@ class FirstOrderUpdater:
         with torch.no_grad():
             final = loss(td)
         return {
+            "accepted": 1.0,  # a first-order step is always taken (the common diagnostics)
             "kl": float(final["kl"]),
             "objective": float(_objective(final)),
             "gradient_steps": float(n_steps),
