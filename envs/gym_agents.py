@@ -327,6 +327,9 @@ class BatchedGymAgent(EnvBase):
             for i in idx:
                 d = self._last[i]
                 mujoco.mj_setState(m, d, state[i], _FULL)
+                # the solver starts from 0, not from this data's last step: a step depends on
+                # the state alone (a resumed run continues exactly), as rollout's substeps do
+                d.qacc_warmstart[:] = 0.0
                 d.ctrl[:] = action[i]
                 mujoco.mj_step(m, d)
                 mujoco.mj_getState(m, d, state[i], _FULL)

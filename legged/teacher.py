@@ -23,8 +23,6 @@ import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
-import torch
 from torch import nn
 from torchrl.envs import TransformedEnv
 from torchrl.modules import MLP, ValueOperator
@@ -44,9 +42,7 @@ __all__ = [
     "make_constraints",
     "make_env",
     "make_optimiser",
-    "rng_state",
     "scheduled_std",
-    "set_rng_state",
     "task_layout",
     "teacher_task",
 ]
@@ -533,11 +529,3 @@ def scheduled_std(cfg: TeacherConfig, steps: int) -> float | None:
     f = min(1.0, steps / cfg.std_decay_steps)
     return cfg.init_std + f * (cfg.min_std - cfg.init_std)
 
-
-def rng_state() -> dict:
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
-
-
-def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])

@@ -43,15 +43,19 @@ from legged.teacher import (  # noqa: E402
     make_constraints,
     make_env,
     make_optimiser,
-    rng_state,
     scheduled_std,
-    set_rng_state,
 )
 from torchrl_cmdp.modules import update_running_normalizers  # noqa: E402
 from torchrl_cmdp.objectives import PPOLagLoss, ValueAndCostCriticLoss  # noqa: E402
 from torchrl_cmdp.optim.critic_fit import CriticFitter  # noqa: E402
 from torchrl_cmdp.training.algorithms import REWARD_ONLY  # noqa: E402
-from torchrl_cmdp.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_cmdp.training.checkpoint import (  # noqa: E402
+    CheckpointError,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
 from torchrl_cmdp.training.configs import load_config, parse_config  # noqa: E402
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
 

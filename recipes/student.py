@@ -44,8 +44,14 @@ from legged.student import (  # noqa: E402
     make_student,
     student_env,
 )
-from legged.teacher import make_constraints, rng_state, set_rng_state, task_layout  # noqa: E402
-from torchrl_cmdp.training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from legged.teacher import make_constraints, task_layout  # noqa: E402
+from torchrl_cmdp.training.checkpoint import (  # noqa: E402
+    CheckpointError,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
 from torchrl_cmdp.training.configs import parse_config  # noqa: E402
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
 

@@ -56,9 +56,23 @@ __all__ = [
     "encode",
     "load_checkpoint",
     "register_dataclass",
+    "rng_state",
     "run_metadata",
     "save_checkpoint",
+    "set_rng_state",
 ]
+
+
+def rng_state() -> dict:
+    """The global torch and numpy generators' states (for a checkpoint: a resumed run draws the
+    same numbers as an uninterrupted one)."""
+    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+
+
+def set_rng_state(state: dict) -> None:
+    """Restores :func:`rng_state`'s generators."""
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
 
 
 class CheckpointError(RuntimeError):
