@@ -28,9 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
-import subprocess
-import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -47,7 +44,7 @@ from envs.evaluation import evaluate_policy  # noqa: E402
 from legged.runs import load_run  # noqa: E402
 from torchrl_cmdp.training.checkpoint import run_metadata  # noqa: E402
 from torchrl_cmdp.training.configs import parse_config  # noqa: E402
-from torchrl_cmdp.training.runs import MetricsLog, RunFolder  # noqa: E402
+from torchrl_cmdp.training.runs import MetricsLog, RunFolder, finish_run  # noqa: E402
 
 TEACHER = Path(__file__).resolve().parent / "ipo_teacher.py"
 SPEED = 1.0  # the held forward command (m/s): the paper's "faster than 1 m/s", one of the probes
@@ -147,18 +144,9 @@ def train(cfg: ScenarioConfig, out: Path, run: Run, steps: int) -> dict[str, flo
     if not (folder / "eval.json").is_file():
         if cfg.report_only:
             return None
-        if (folder / "checkpoints" / "latest.pt").is_file():
-            cmd = [sys.executable, str(TEACHER), "--resume", str(folder)]
-        else:  # never started, or killed before its first checkpoint: start it afresh
-            shutil.rmtree(folder, ignore_errors=True)
-            parent = ["--init-from", str(out / run.parent)] if run.parent else []
-            cmd = [sys.executable, str(TEACHER), *task_flags(cfg), "--budget-steps", str(steps),
-                   "--output-dir", str(out), "--run-name", run.name, *parent, *run.flags]  # fmt: skip
-        with open(out / f"{run.name}.log", "w") as log:
-            res = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT)
-        if res.returncode != 0:
-            raise SystemExit(f"{run.name}: training failed (exit {res.returncode}); see "
-                             f"{out / run.name}.log, then run this command again to resume.")  # fmt: skip
+        parent = ["--init-from", str(out / run.parent)] if run.parent else []
+        finish_run(TEACHER, folder, [*task_flags(cfg), "--budget-steps", str(steps), *parent,
+                                     *run.flags], out / f"{run.name}.log")  # fmt: skip
     run.figures = figures(cfg, folder)
     return run.figures
 

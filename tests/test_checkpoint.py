@@ -372,3 +372,35 @@ def test_non_finite_guard_restores_networks_and_optimiser_and_stops_after_a_stre
     with pytest.raises(FloatingPointError, match="2 updates in a row.*loss critic_loss"):
         guard.check(critic_loss=float("nan"))
     assert guard.total == 2
+
+
+def test_finish_run_reuses_resumes_or_starts_a_run(tmp_path):
+    from torchrl_cmdp.training.runs import finish_run
+
+    # a stand-in recipe that records how it was called and leaves a finished run
+    recipe = tmp_path / "recipe.py"
+    recipe.write_text(
+        "import sys, json, pathlib\n"
+        "a = sys.argv[1:]\n"
+        "run = pathlib.Path(a[a.index('--resume') + 1]) if '--resume' in a else "
+        "pathlib.Path(a[a.index('--output-dir') + 1]) / a[a.index('--run-name') + 1]\n"
+        "run.mkdir(parents=True, exist_ok=True)\n"
+        "(run / 'calls.json').write_text(json.dumps(a))\n"
+        "if '--fail' in a: sys.exit(3)\n"
+        "(run / 'eval.json').write_text('{}')\n"
+    )
+    folder = tmp_path / "grid" / "a"
+    folder.mkdir(parents=True)
+    (folder / "stale.txt").write_text("killed before its first checkpoint")
+    assert finish_run(recipe, folder, ["--seed", "1"], tmp_path / "a.log")
+    assert json.loads((folder / "calls.json").read_text()) == [
+        "--seed", "1", "--output-dir", str(folder.parent), "--run-name", "a"]  # fmt: skip
+    assert not (folder / "stale.txt").exists()  # a fresh start clears the partial folder
+    assert not finish_run(recipe, folder, ["--seed", "1"], tmp_path / "a.log")  # reused
+    (folder / "eval.json").unlink()
+    (folder / "checkpoints").mkdir()
+    (folder / "checkpoints" / "latest.pt").write_text("x")
+    assert finish_run(recipe, folder, ["--seed", "1"], tmp_path / "a.log")
+    assert json.loads((folder / "calls.json").read_text()) == ["--resume", str(folder)]
+    with pytest.raises(SystemExit, match="b.log"):
+        finish_run(recipe, tmp_path / "grid" / "b", ["--fail"], tmp_path / "b.log")

@@ -37,18 +37,21 @@ import io
 import json
 import math
 import os
+import shutil
 import signal
+import subprocess
 import sys
 import threading
 import time
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from torchrl_cmdp.training.checkpoint import run_metadata
 
 __all__ = [
+    "finish_run",
     "Budget",
     "GracefulStop",
     "MetricsLog",
@@ -356,3 +359,30 @@ class MetricsLog:
         w.writeheader()
         w.writerows(self.rows)
         _atomic_write(self.path, buf.getvalue())
+
+
+def finish_run(recipe: str | Path, folder: str | Path, flags: Sequence[str], log: str | Path) -> bool:
+    """Brings the run in ``folder`` to its end by running ``recipe`` in a subprocess: nothing
+    when it has ended (``eval.json`` is there), ``--resume`` when it has a checkpoint, else (never
+    started, or killed before its first checkpoint) a fresh start with ``flags`` plus
+    ``--output-dir``/``--run-name`` of ``folder``; output to ``log``. Returns whether it trained.
+    A grid of runs built on this is resumable: run it again and finished runs are reused.
+
+    Raises ``SystemExit`` naming the log when the recipe fails.
+    """
+    folder = Path(folder)
+    if (folder / "eval.json").is_file():
+        return False
+    if (folder / "checkpoints" / "latest.pt").is_file():
+        cmd = [sys.executable, str(recipe), "--resume", str(folder)]
+    else:
+        shutil.rmtree(folder, ignore_errors=True)
+        cmd = [sys.executable, str(recipe), *flags, "--output-dir", str(folder.parent),
+               "--run-name", folder.name]  # fmt: skip
+    with open(log, "w") as out:
+        res = subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT)
+    if res.returncode != 0:
+        raise SystemExit(f"{folder.name}: training failed (exit {res.returncode}); see {log}, "
+                         "then run this command again to resume.")  # fmt: skip
+    return True
+
