@@ -6,7 +6,9 @@
   :class:`PaperCostTransform`), :func:`paper_policy_costs` (symmetry) — the paper's 11 constraints;
 * :func:`task_layout` — the declared o_t / p_t layout of a config, without building an env;
 * :func:`load` — a ``dm_env.Environment`` view (one env) over the same task code;
-* :mod:`envs.robots` — robot descriptions, built-in robots and external MJCF loading.
+* :mod:`envs.robots` — robot descriptions, built-in robots and external MJCF loading;
+* :class:`BatchedGymAgent` — gymnasium v5's MuJoCo agents (Ant, HalfCheetah, Hopper, Walker2d),
+  N copies in one ``mujoco.rollout`` call, for the Safety-Gymnasium velocity tasks.
 """
 
 from envs.command_curriculum import CommandFocus
@@ -25,6 +27,7 @@ from envs.constraints import (
 )
 from envs.core import LocomotionCore
 from envs.dm_env_view import TASKS, LocomotionDMEnv, load
+from envs.gym_agents import BatchedGymAgent
 from envs.layout import TaskLayout, task_layout
 from envs.locomotion import LeggedLocomotion
 from envs.randomization import DomainRandomization
@@ -34,6 +37,7 @@ from envs.robots import __all__ as _robots_all
 
 __all__ = [
     "BUILTIN_REWARDS",
+    "BatchedGymAgent",
     "CommandFocus",
     "DomainRandomization",
     "ENV_CONSTRAINTS",
