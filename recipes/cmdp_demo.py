@@ -28,7 +28,10 @@ from torchrl.modules import MLP, ValueOperator  # noqa: E402
 import envs  # noqa: E402
 from torchrl_cmdp.modules import MultiHeadCostValue, TeacherActor  # noqa: E402
 from torchrl_cmdp.objectives import IPOLoss, ValueAndCostCriticLoss  # noqa: E402
-from torchrl_cmdp.optim import TrustRegionUpdater  # noqa: E402
+from torchrl_cmdp.optim import (
+    CriticFitter,  # noqa: E402
+    TrustRegionUpdater,  # noqa: E402
+)
 
 
 @dataclass
@@ -95,7 +98,8 @@ def main() -> None:
     loss.make_value_estimator(lmbda=0.95)
     updater = TrustRegionUpdater(loss, max_kl=cfg.max_kl)
     critic_loss = ValueAndCostCriticLoss(value, cost_value)
-    critic_opt = torch.optim.Adam(list(value.parameters()) + list(cost_value.parameters()), lr=3e-4)
+    critics = CriticFitter(critic_loss, lr=3e-4, epochs=cfg.critic_epochs, minibatch=512,
+                           max_grad_norm=None)  # fmt: skip
 
     frames = cfg.num_envs * cfg.steps_per_iteration
     collector = Collector(
@@ -114,12 +118,8 @@ def main() -> None:
     for it, batch in enumerate(collector):
         loss.estimate_advantages(batch)
         info = updater.step(batch)
+        critics.fit(batch)
         flat = batch.reshape(-1)
-        for _ in range(cfg.critic_epochs):
-            for idx in torch.randperm(flat.numel()).split(512):
-                critic_opt.zero_grad()
-                critic_loss.total(critic_loss(flat[idx])).backward()
-                critic_opt.step()
         cost = batch["next", "cost"].reshape(-1, len(constraints.measured)).mean(0).tolist()
         with torch.no_grad():  # symmetry after the step, on a part of the batch
             cost.append(float(policy_costs["symmetry"](actor, flat[:4096])))

@@ -47,7 +47,7 @@ from legged.teacher import (  # noqa: E402
 )
 from torchrl_cmdp.modules import update_running_normalizers  # noqa: E402
 from torchrl_cmdp.objectives import PPOLagLoss, ValueAndCostCriticLoss  # noqa: E402
-from torchrl_cmdp.optim.critic_fit import CriticFitter  # noqa: E402
+from torchrl_cmdp.optim import CriticFitter  # noqa: E402
 from torchrl_cmdp.training.algorithms import REWARD_ONLY  # noqa: E402
 from torchrl_cmdp.training.checkpoint import (  # noqa: E402
     CheckpointError,

@@ -44,7 +44,7 @@ from torchrl_cmdp.modules import (
     update_running_normalizers,
 )
 from torchrl_cmdp.objectives import PPOLagLoss, ValueAndCostCriticLoss
-from torchrl_cmdp.optim.critic_fit import CriticFitter
+from torchrl_cmdp.optim import CriticFitter
 from torchrl_cmdp.training.algorithms import ALGORITHMS, REWARD_ONLY, make_policy_optimiser
 from torchrl_cmdp.training.checkpoint import (
     load_checkpoint,

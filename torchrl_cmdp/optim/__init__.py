@@ -7,6 +7,7 @@
   acceptance criteria.
 * :mod:`~torchrl_cmdp.optim.cpo` — exact CPO step for ``K`` constraints.
 * :mod:`~torchrl_cmdp.optim.protocols` — what an updater requires of a loss module.
+* :mod:`~torchrl_cmdp.optim.critic_fit` — ``CriticFitter``: the value / cost critics' regression.
 * :mod:`~torchrl_cmdp.optim.updaters` — the policy updaters that drive the loss modules:
   ``TrustRegionUpdater`` (TRPO, IPO-TRPO), ``CPOUpdater``, ``FirstOrderUpdater`` (PPO family).
 """
@@ -20,6 +21,7 @@ from torchrl_cmdp.optim.cpo import (
     cpo_step,
     solve_cpo_dual,
 )
+from torchrl_cmdp.optim.critic_fit import CriticFitter
 from torchrl_cmdp.optim.fisher import FisherVectorProduct, fisher_vector_product
 from torchrl_cmdp.optim.flat import flat_grad, flat_params, num_params, set_flat_params_
 from torchrl_cmdp.optim.line_search import (
@@ -40,6 +42,7 @@ from torchrl_cmdp.optim.updaters import (
 )
 
 __all__ = [
+    "CriticFitter",
     "UPDATE_DIAGNOSTICS",
     "PolicyLoss",
     "BarrierLoss",
