@@ -93,8 +93,8 @@ class SafeVelocityConfig:
     """GAE λ for the reward and the cost."""
     cells: tuple[int, ...] = (64, 64)
     """Hidden layers of the actor and both critics (tanh)."""
-    init_std: float = 0.6
-    """Initial action std (state independent, learned)."""
+    init_std: float = 0.5
+    """Initial action std (state independent, learned; OmniSafe's std range starts at 0.5)."""
     min_std: float = 0.05
     """Floor of the action std."""
     normalize_inputs: bool = True
