@@ -30,7 +30,6 @@ choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where inst
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from envs.command_response import command_response, command_response_table  # noqa: E402
@@ -56,21 +55,9 @@ from torchrl_cmdp.training.checkpoint import (  # noqa: E402
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_cmdp.training.collect import collect  # noqa: E402
 from torchrl_cmdp.training.configs import load_config, parse_config  # noqa: E402
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
-
-
-# ----------------------------------------------------------------------------- the loop's pieces
-def collect(env, actor, td, steps: int):
-    """``steps`` policy steps of every env (stochastic actions); partial resets as torchrl's."""
-    out = []
-    torch.set_num_threads(1)  # MuJoCo's rollout threads use the cores while the env steps
-    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-        for _ in range(steps):
-            td = actor(td)
-            step_td, td = env.step_and_maybe_reset(td)
-            out.append(step_td)
-    return torch.stack(out, dim=1).contiguous(), td
 
 
 # ----------------------------------------------------------------------------- main

@@ -52,6 +52,7 @@ from torchrl_cmdp.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_cmdp.training.collect import collect
 from torchrl_cmdp.training.configs import check_fields, parse_config, run_field_rules
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder
 from torchrl_cmdp.transforms import SafetyVelocityCost
@@ -231,18 +232,6 @@ def make_agent(cfg: SafeVelocityConfig, obs_dim: int, action_dim: int):
                                     activation_class=nn.Tanh,
                                     normalize_inputs=cfg.normalize_inputs)  # fmt: skip
     return actor, value, cost_value
-
-
-def collect(env, actor, td, steps: int):
-    """``steps`` policy steps of every env (stochastic actions), resetting finished ones."""
-    out = []
-    torch.set_num_threads(1)
-    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-        for _ in range(steps):
-            td = actor(td)
-            step_td, td = env.step_and_maybe_reset(td)
-            out.append(step_td)
-    return torch.stack(out, dim=1).contiguous(), td
 
 
 def finished_episodes(batch) -> tuple[list[float], list[float]]:

@@ -20,6 +20,8 @@ TIMING = {"wall_s", "steps_per_s", "collect_s", "update_s"}
 sys.path.insert(0, str(ROOT / "recipes"))
 import safe_velocity  # noqa: E402
 
+from torchrl_cmdp.training.collect import collect  # noqa: E402
+
 
 def _env():
     return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
@@ -58,7 +60,7 @@ def test_episode_cost_is_the_count_of_steps_over_the_threshold():
     env = safe_velocity.make_env(cfg, 4, seed=0)
     actor, _, _ = safe_velocity.make_agent(cfg, 11, 3)
     td = env.reset()
-    batch, _ = safe_velocity.collect(env, actor, td, 300)
+    batch, _ = collect(env, actor, td, 300)
     returns, costs = safe_velocity.finished_episodes(batch)
     assert len(costs) >= 4  # Hopper falls: several episodes ended
     speed, reward = batch["next", "x_velocity"].numpy(), batch["next", "reward"][..., 0].numpy()
