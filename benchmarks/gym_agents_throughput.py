@@ -114,7 +114,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--agents", nargs="+", default=["Ant", "HalfCheetah", "Hopper", "Walker2d"])
     p.add_argument("--steps", type=int, default=20_000, help="env steps per measurement")
-    p.add_argument("--num-envs", nargs="+", type=int, default=[16, 32])
+    p.add_argument("--num-envs", nargs="+", type=int, default=[16, 32, 64])
     args = p.parse_args()
     torch.set_num_threads(1)  # as the recipe collects: rollout's threads own the cores
     rows = []
