@@ -147,7 +147,7 @@ def report(out: Path, tasks: list[str], algorithms: list[str], seeds: list[int])
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--tasks", nargs="+", default=["Ant", "HalfCheetah"])
-    p.add_argument("--algorithms", nargs="+", default=["cpo", "ppo-lag", "p3o", "ipo-trpo"])
+    p.add_argument("--algorithms", nargs="+", default=["ipo-trpo", "cpo", "ppo-lag", "p3o"])
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--steps", type=float, default=1e7, help="env steps per run")
     p.add_argument("--report-only", action="store_true", help="tables from finished runs only")
