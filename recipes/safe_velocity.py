@@ -75,10 +75,11 @@ class SafeVelocityConfig:
     """Seed of torch, numpy and the envs' reset noise."""
     preset: str = "default"
     """default, or smoke (≈ 1 min, every artefact)."""
-    num_envs: int = 20
-    """Parallel copies of the agent."""
-    steps_per_iteration: int = 1000
-    """Env steps per env and iteration (batch 20 × 1000 = OmniSafe's 20,000 per epoch)."""
+    num_envs: int = 40
+    """Parallel copies of the agent (Ant here: 1.7× gymnasium's single env at 32 copies, 2.1× at
+    64: benchmarks/results/gym_agents_throughput.md)."""
+    steps_per_iteration: int = 500
+    """Env steps per env and iteration (batch 40 × 500 = OmniSafe's 20,000 per epoch)."""
     budget_steps: int = 10_000_000
     """Env steps of training (0 = no limit; OmniSafe's table: 1e7)."""
     budget_minutes: float = 0.0
