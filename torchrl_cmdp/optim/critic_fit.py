@@ -30,11 +30,14 @@ class CriticFitter:
         >>> from tensordict import TensorDict
         >>> from torchrl.modules import MLP, ValueOperator
         >>> from torchrl_cmdp.objectives import ValueAndCostCriticLoss
+        >>> _ = torch.manual_seed(0)
         >>> value = ValueOperator(MLP(in_features=3, out_features=1, num_cells=[8]), ["observation"])
-        >>> fitter = CriticFitter(ValueAndCostCriticLoss(value), epochs=2, minibatch=16)
+        >>> loss = ValueAndCostCriticLoss(value)
+        >>> fitter = CriticFitter(loss, lr=1e-2, epochs=20, minibatch=16)
         >>> td = TensorDict({"observation": torch.randn(64, 3), "value_target": torch.ones(64, 1)}, [64])
-        >>> before = fitter.fit(td); after = fitter.fit(td)
-        >>> after < before
+        >>> before = float(loss.total(loss(td)))
+        >>> _ = fitter.fit(td)
+        >>> float(loss.total(loss(td))) < 0.1 * before
         True
     """
 
