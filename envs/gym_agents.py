@@ -25,8 +25,10 @@ import numpy as np
 import torch
 from mujoco import rollout
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
+
+from envs.specs import done_spec, not_done
 
 __all__ = ["GYM_AGENTS", "GymAgent", "BatchedGymAgent", "gym_reference_kwargs"]
 
@@ -227,12 +229,7 @@ class BatchedGymAgent(EnvBase):
             **{k: Unbounded(shape=(N,), dtype=dt) for k in self._velocity_keys()},
             shape=(N,),
         )
-        self.done_spec = Composite(
-            done=Categorical(2, shape=(N, 1), dtype=torch.bool),
-            terminated=Categorical(2, shape=(N, 1), dtype=torch.bool),
-            truncated=Categorical(2, shape=(N, 1), dtype=torch.bool),
-            shape=(N,),
-        )
+        self.done_spec = done_spec(N)
 
     def observe(self, state: np.ndarray) -> np.ndarray:
         """The gymnasium observation of full-physics states ``[..., nstate]``."""
@@ -271,12 +268,9 @@ class BatchedGymAgent(EnvBase):
             qvel = self.rng.uniform(-a.reset_noise, a.reset_noise, (n, m.nv))
         self.set_state(qpos, qvel, idx)
         self.elapsed[idx] = 0
-        false = torch.zeros(N, 1, dtype=torch.bool)
         return TensorDict(
-            {"observation": self._tensor(self.observe(self.state)), "done": false,
-             "terminated": false.clone(), "truncated": false.clone()},
-            [N],
-        )  # fmt: skip
+            {"observation": self._tensor(self.observe(self.state)), **not_done(N)}, [N]
+        )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         a, m, N = self.agent, self.model, self.batch_size[0]

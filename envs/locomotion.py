@@ -13,6 +13,7 @@ from torchrl.envs import EnvBase
 from envs.config import LocomotionConfig
 from envs.core import LocomotionCore
 from envs.rewards import reward_term_names
+from envs.specs import done_spec, not_done
 
 __all__ = ["LeggedLocomotion"]
 
@@ -107,12 +108,7 @@ class LeggedLocomotion(EnvBase):
             ),
             shape=(N,),
         )
-        self.done_spec = Composite(
-            done=Categorical(2, shape=(N, 1), dtype=torch.bool),
-            terminated=Categorical(2, shape=(N, 1), dtype=torch.bool),
-            truncated=Categorical(2, shape=(N, 1), dtype=torch.bool),
-            shape=(N,),
-        )
+        self.done_spec = done_spec(N)
 
     # ------------------------------------------------------------------ conversion
     def _to_td(self, out: dict) -> TensorDict:
@@ -157,8 +153,7 @@ class LeggedLocomotion(EnvBase):
             },
             [self.core.N],
         )
-        false = torch.zeros(self.core.N, 1, dtype=torch.bool)
-        td.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
+        td.update(not_done(self.core.N))
         return td
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
