@@ -24,13 +24,14 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from torch import nn
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Transform, TransformedEnv
 from torchrl.modules import MLP, ValueOperator
 
 import envs
 from torchrl_cmdp import ConstraintSet
 from torchrl_cmdp.modules import MultiHeadCostValue, NormalizedInputs, PopArtOutput, TeacherActor
 from torchrl_cmdp.training.algorithms import ALGORITHMS, make_policy_optimiser
+from torchrl_cmdp.training.collect import CollectorConfig
 from torchrl_cmdp.training.configs import check_fields, run_field_rules
 from torchrl_cmdp.transforms import CostPenalty
 
@@ -42,6 +43,9 @@ __all__ = [
     "make_constraints",
     "make_env",
     "make_optimiser",
+    "StaggerEpisodes",
+    "env_diagnostics",
+    "train_env",
     "scheduled_std",
     "task_layout",
     "teacher_task",
@@ -225,6 +229,9 @@ class TeacherConfig:
     update_threads: int = 2
     """Torch threads of the update (collection runs torch on 1 thread: MuJoCo's rollout threads
     own the cores then; measured here the update takes 1.2 s on 2 threads vs 2.2 s on 1)."""
+    collection: CollectorConfig = field(default_factory=CollectorConfig)
+    """How experience is collected (``--collector``, ``--collector-workers``, ``--ray-address``:
+    :class:`torchrl_cmdp.training.collect.CollectorConfig`)."""
     symmetry_samples: int = 1024
     """States per batch on which the symmetry cost is estimated (all: 0; was 2048, see
     ``critic_epochs``)."""
@@ -347,6 +354,11 @@ class TeacherConfig:
                 f"TeacherConfig.task: must be an envs.LocomotionConfig, got {type(self.task).__name__}"
             )
         check_fields(self, rules)
+        if not isinstance(self.collection, CollectorConfig):
+            raise ValueError(
+                f"TeacherConfig.collection: must be a CollectorConfig, got {type(self.collection).__name__}"
+            )
+        self.collection.validate(self.num_envs, "TeacherConfig")
         if self.task.terrain_curriculum not in ("curriculum", "uniform", "off"):  # off on flat
             raise ValueError(
                 "TeacherConfig.terrain_curriculum: must be 'curriculum', 'uniform' or 'off', got "
@@ -455,6 +467,64 @@ def make_env(
     return env
 
 
+class StaggerEpisodes(Transform):
+    """Spreads the envs over their episodes once, right after the env's first reset
+    (:meth:`envs.LocomotionCore.stagger_episodes`, legged_gym's ``init_at_random_ep_len``).
+
+    A transform, so that it happens wherever the env is reset first — in this process or in a
+    collector's worker. ``enabled=False`` keeps the transform chain the same (a resumed run's
+    env state dict has the same keys) without staggering.
+    """
+
+    def __init__(self, enabled: bool = True) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        self.enabled, self._pending = enabled, enabled
+
+    def _call(self, next_tensordict):
+        return next_tensordict
+
+    def _reset(self, tensordict, tensordict_reset):
+        if self._pending:
+            self.parent.base_env.core.stagger_episodes()
+            self._pending = False
+        return tensordict_reset
+
+
+def train_env(
+    cfg: TeacherConfig,
+    num_envs: int,
+    seed: int,
+    constraints: ConstraintSet | None = None,
+    stagger: bool = False,
+) -> TransformedEnv:
+    """:func:`make_env` for training, built where it runs (a collector's worker too: the
+    plugins are imported first), with :class:`StaggerEpisodes`. Picklable as
+    ``functools.partial(train_env, cfg, constraints=cs, stagger=...)``."""
+    import_plugins(cfg.plugins)
+    env = make_env(cfg, num_envs, seed, constraints)
+    env.append_transform(StaggerEpisodes(stagger))
+    return env
+
+
+def env_diagnostics(core: envs.LocomotionCore) -> dict[str, float]:
+    """The env's own training state as metrics: the terrain curriculum's caps and mean stage,
+    the command curriculum's per-axis lag and the tracking weight (empty where off)."""
+    row: dict[str, float] = {}
+    if core.curriculum is not None:
+        row.update(
+            {
+                f"curriculum/{t}": float(c)
+                for t, c in zip(core.curriculum.types, core.curriculum.caps)
+            }
+        )
+        row["curriculum/mean_stage"] = float(core.tiles.tile_stage.mean())
+    if core.command_focus is not None:
+        row.update({f"command_lag/{a}": float(v)
+                    for a, v in zip(core.command_focus.AXES, core.command_focus.lag)})  # fmt: skip
+        row["k_tracking"] = core.k_tracking
+    return row
+
+
 def task_layout(cfg: TeacherConfig) -> envs.TaskLayout:
     """The o_t / p_t layout of ``cfg``'s task (its widths, joints, contact bodies), without
     building an env."""
@@ -528,4 +598,3 @@ def scheduled_std(cfg: TeacherConfig, steps: int) -> float | None:
         return None
     f = min(1.0, steps / cfg.std_decay_steps)
     return cfg.init_std + f * (cfg.min_std - cfg.init_std)
-

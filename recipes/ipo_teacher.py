@@ -20,6 +20,7 @@ evaluation). A killed run continues with ``--resume`` and ends exactly as an uni
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -32,17 +33,21 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
+import envs  # noqa: E402
 from envs.command_response import command_response, command_response_table  # noqa: E402
 from envs.evaluation import evaluate_policy, tracking_error_parts  # noqa: E402
 from envs.report import constraint_line, write_report  # noqa: E402
 from legged.teacher import (  # noqa: E402
     PRESETS,
     TeacherConfig,
+    env_diagnostics,
     make_agent,
     make_constraints,
     make_env,
     make_optimiser,
     scheduled_std,
+    task_layout,
+    train_env,
 )
 from torchrl_cmdp.modules import update_running_normalizers  # noqa: E402
 from torchrl_cmdp.objectives import PPOLagLoss, ValueAndCostCriticLoss  # noqa: E402
@@ -55,7 +60,7 @@ from torchrl_cmdp.training.checkpoint import (  # noqa: E402
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cmdp.training.collect import collect  # noqa: E402
+from torchrl_cmdp.training.collect import PolicyCollector, make_collector  # noqa: E402
 from torchrl_cmdp.training.configs import load_config, parse_config  # noqa: E402
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
 
@@ -68,12 +73,9 @@ def main(argv: list[str] | None = None) -> Path:
     np.random.seed(cfg.seed)
 
     constraints = make_constraints(cfg)  # one set: env costs, loss, critic heads, report
-    env = make_env(cfg, cfg.num_envs, cfg.seed, constraints)
-    base, core = env.base_env, env.base_env.core
-    actor, value, cost_value = make_agent(cfg, core.layout, constraints)
-    loss, updater, policy_costs = make_optimiser(
-        cfg, actor, value, cost_value, core.layout, constraints
-    )
+    layout = task_layout(cfg)  # the o_t / p_t widths, without an env (it may live in workers)
+    actor, value, cost_value = make_agent(cfg, layout, constraints)
+    loss, updater, policy_costs = make_optimiser(cfg, actor, value, cost_value, layout, constraints)
     reward_only = cfg.algorithm in REWARD_ONLY
     critic_loss = ValueAndCostCriticLoss(value, None if reward_only else cost_value)
     critic_params = list(value.parameters()) + (
@@ -93,17 +95,15 @@ def main(argv: list[str] | None = None) -> Path:
         value.load_state_dict(ck["value"])
         cost_value.load_state_dict(ck["cost_value"])
 
-    td = env.reset()
     fresh_heads: list[str] = []  # cost-critic heads of constraints the --init-from run lacked
     if resume:
-        ck = load_checkpoint(run.checkpoint, required=["iteration", "actor", "env", "carrier"])
+        ck = load_checkpoint(run.checkpoint, required=["iteration", "actor"])
         load_networks(ck)
         loss.load_state_dict(ck["loss"])
         critic_opt.load_state_dict(ck["critic_opt"])
         if policy_opt is not None:
             policy_opt.load_state_dict(ck["policy_opt"])
-        base.load_state_dict(ck["env"])
-        td = ck["carrier"]
+        collector_state = ck.get("collector")
         set_rng_state(ck["rng"])
         it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]
         metrics.truncate(it)
@@ -150,8 +150,44 @@ def main(argv: list[str] | None = None) -> Path:
             print(f"initialised from {cfg.init_from} (its iteration {ck.get('iteration')}); "
                   f"constraints added {lineage['constraints_added']}, removed "
                   f"{lineage['constraints_removed']}, limits changed {lineage['limits_changed']}")  # fmt: skip
-        if cfg.stagger_episodes:
-            core.stagger_episodes()
+        collector_state = None
+
+    # The batched env, in this process (collector "direct") or one per worker process; its
+    # episodes are staggered after its first reset, except when a run resumes.
+    make_train_env = functools.partial(train_env, cfg, constraints=constraints,
+                                       stagger=cfg.stagger_episodes and not resume)  # fmt: skip
+    rng = rng_state()  # the collector's start-up reset must not move the run's RNG streams
+    collector = make_collector(make_train_env, actor, num_envs=cfg.num_envs,
+                               steps=cfg.steps_per_iteration, seed=cfg.seed,
+                               config=cfg.collection)  # fmt: skip
+    set_rng_state(rng)
+    if collector.mode == "direct":
+        env = collector.collector.env
+    else:  # a local copy of one worker's env, never stepped: it reads the workers' states
+        env = make_env(cfg, cfg.num_envs // cfg.collection.collector_workers, cfg.seed, constraints)
+    base, core = env.base_env, env.base_env.core
+    if collector_state is not None:
+        collector.load_state_dict(collector_state)
+    elif resume:  # a checkpoint written before the collectors: one env and its carrier
+        collector.load_state_dict({"mode": "direct", "workers": 1, "carrier": ck["carrier"],
+                                   "envs": [collector.state_dict()["envs"][0]]})  # fmt: skip
+        base.load_state_dict(ck["env"])
+
+    def worker_states() -> list[dict]:
+        """Every worker's env state (direct: this process's env, live)."""
+        if collector.mode == "direct":
+            return [base.state_dict()]
+        return PolicyCollector.env_states(collector.state_dict())
+
+    def diagnostics() -> dict[str, float]:
+        """:func:`env_diagnostics`, the mean over the workers' envs."""
+        if collector.mode == "direct":
+            return env_diagnostics(core)
+        rows = []
+        for state in worker_states():
+            base.load_state_dict(state)
+            rows.append(env_diagnostics(core))
+        return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
     def checkpoint() -> None:
         save_checkpoint(
@@ -167,16 +203,16 @@ def main(argv: list[str] | None = None) -> Path:
                 "loss": loss.state_dict(),
                 "critic_opt": critic_opt.state_dict(),
                 "policy_opt": policy_opt.state_dict() if policy_opt is not None else None,
-                "env": base.state_dict(),
-                "carrier": td,
+                "collector": collector.state_dict(),
                 "rng": rng_state(),
             },
         )
 
     def evaluate(num_envs: int = cfg.eval_envs) -> dict[str, float]:
         torch.set_num_threads(1)
-        # on a curriculum: the terrain its caps have reached, not a fresh curriculum's flat tiles
-        reached = base.core.curriculum.state_dict() if base.core.curriculum is not None else None
+        # on a curriculum: the terrain its caps have reached (worker 0's), not a fresh
+        # curriculum's flat tiles
+        reached = envs.LocomotionCore.curriculum_state(worker_states()[0])
         return evaluate_policy(actor, base.config, num_envs=num_envs, seconds=cfg.eval_seconds,
                                seed=cfg.seed + 1000, constraints=constraints,
                                policy_costs=policy_costs, terrain_curriculum_state=reached)  # fmt: skip
@@ -203,7 +239,7 @@ def main(argv: list[str] | None = None) -> Path:
             actor.net.head.set_std(std)
             if hasattr(updater, "max_kl"):
                 updater.max_kl = cfg.max_kl * (cfg.init_std / std) ** 2
-        batch, td = collect(env, actor, td, cfg.steps_per_iteration)
+        batch = collector.next()
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
         if fresh_heads and not reward_only:  # new heads predict nothing yet: fit them first
@@ -235,6 +271,7 @@ def main(argv: list[str] | None = None) -> Path:
         elif cfg.normalize_inputs:  # after the update, so each batch is judged by its own policy
             x = torch.cat([batch["observation"], batch["privileged"]], dim=-1)
             update_running_normalizers(actor, value, cost_value, x=x)
+        collector.sync_weights()  # the workers' copies (direct: the same module)
         t2 = time.perf_counter()
         it += 1
         steps += frames
@@ -269,19 +306,9 @@ def main(argv: list[str] | None = None) -> Path:
             "nonfinite_updates": guard.total,
             **{f"opt/{k}": v for k, v in info.items() if isinstance(v, float)},
         }
-        if core.curriculum is not None:  # the curriculum state over training (plots/curriculum.png)
-            row.update(
-                {
-                    f"curriculum/{t}": float(c)
-                    for t, c in zip(core.curriculum.types, core.curriculum.caps)
-                }
-            )
-            row["curriculum/mean_stage"] = float(core.tiles.tile_stage.mean())
-        if core.command_focus is not None:  # the command curriculum's per-axis lag
-            row.update({f"command_lag/{a}": float(v)
-                        for a, v in zip(core.command_focus.AXES, core.command_focus.lag)})  # fmt: skip
-            row["k_tracking"] = core.k_tracking
         t3 = time.perf_counter()
+        # the env's curricula over training (plots/curriculum.png), the command lag
+        row.update(diagnostics())
         with torch.no_grad():  # the policy constraints' costs (symmetry) on this batch
             for name, g in policy_costs.items():
                 row[f"cost/{name}"] = float(g(actor, batch.reshape(-1)[:4096]))
@@ -308,10 +335,12 @@ def main(argv: list[str] | None = None) -> Path:
     checkpoint()
     stop.uninstall()
     if stop.requested:
+        collector.shutdown()
         stop.exit(f"python recipes/ipo_teacher.py --resume {run.path}")
 
     # --- final deterministic evaluation → report card, plots, video
     final = evaluate()
+    collector.shutdown()  # (the evaluation reads the curriculum the workers reached)
     (run.path / "eval.json").write_text(json.dumps(final, indent=2))
     probes = command_response(actor, base.config, num_envs=cfg.probe_envs,
                               seconds=cfg.probe_seconds, settle_s=cfg.probe_settle_s,

@@ -22,10 +22,11 @@ continues with ``--resume``; on the batched backend it ends exactly as an uninte
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -52,7 +53,7 @@ from torchrl_cmdp.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cmdp.training.collect import collect
+from torchrl_cmdp.training.collect import CollectorConfig, make_collector
 from torchrl_cmdp.training.configs import check_fields, parse_config, run_field_rules
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder
 from torchrl_cmdp.transforms import SafetyVelocityCost
@@ -128,6 +129,9 @@ class SafeVelocityConfig:
     update_threads: int = 2
     """Torch threads of the update (collection runs torch on 1: the rollout threads own the
     cores then)."""
+    collection: CollectorConfig = field(default_factory=CollectorConfig)
+    """How experience is collected (``--collector``, ``--collector-workers``, ``--ray-address``:
+    :class:`torchrl_cmdp.training.collect.CollectorConfig`)."""
     checkpoint_every: int = 5
     """Iterations between checkpoints (and one at the end)."""
     eval_episodes: int = 10
@@ -169,6 +173,11 @@ class SafeVelocityConfig:
         })  # fmt: skip
         if self.velocity_threshold is not None:
             check_fields(self, {"velocity_threshold": (float, lambda v: v > 0, "must be > 0")})
+        if not isinstance(self.collection, CollectorConfig):
+            raise ValueError(
+                f"SafeVelocityConfig.collection: must be a CollectorConfig, got {type(self.collection).__name__}"
+            )
+        self.collection.validate(self.num_envs, "SafeVelocityConfig")
         if self.init_std < self.min_std:
             raise ValueError(
                 f"SafeVelocityConfig.init_std: must be ≥ min_std ({self.min_std}), got {self.init_std}"
@@ -289,11 +298,13 @@ def main(argv: list[str] | None = None) -> Path:
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
 
-    env = make_env(cfg, cfg.num_envs, cfg.seed)
+    spec_env = make_env(cfg, 1, cfg.seed)  # its specs and cost transform (never stepped)
     # the cost transform's constraint set is the loss's too (one source)
-    constraints = next(t for t in env.transform if isinstance(t, SafetyVelocityCost)).constraints
-    obs_dim = env.observation_spec["observation"].shape[-1]
-    actor, value, cost_value = make_agent(cfg, obs_dim, env.action_spec.shape[-1])
+    constraints = next(
+        t for t in spec_env.transform if isinstance(t, SafetyVelocityCost)
+    ).constraints
+    obs_dim = spec_env.observation_spec["observation"].shape[-1]
+    actor, value, cost_value = make_agent(cfg, obs_dim, spec_env.action_spec.shape[-1])
     reward_only = cfg.algorithm in REWARD_ONLY
     loss, updater = make_policy_optimiser(
         cfg.algorithm, actor, constraints, value=value, cost_value=cost_value,
@@ -309,9 +320,13 @@ def main(argv: list[str] | None = None) -> Path:
     frames = cfg.num_envs * cfg.steps_per_iteration
     metrics = MetricsLog(run.path / "metrics.csv")
     it, steps, elapsed = 0, 0, 0.0
-    td = env.reset()
+    rng = rng_state()  # the collector's start-up reset must not move the run's RNG streams
+    collector = make_collector(functools.partial(make_env, cfg), actor, num_envs=cfg.num_envs,
+                               steps=cfg.steps_per_iteration, seed=cfg.seed,
+                               config=cfg.collection)  # fmt: skip
+    set_rng_state(rng)
     if resume:
-        ck = load_checkpoint(run.checkpoint, required=["iteration", "actor", "carrier"])
+        ck = load_checkpoint(run.checkpoint, required=["iteration", "actor"])
         actor.load_state_dict(ck["actor"])
         value.load_state_dict(ck["value"])
         cost_value.load_state_dict(ck["cost_value"])
@@ -320,8 +335,11 @@ def main(argv: list[str] | None = None) -> Path:
         if policy_opt is not None:
             policy_opt.load_state_dict(ck["policy_opt"])
         if cfg.backend == "batched":  # gymnasium's envs cannot be restored: episodes restart
-            env.base_env.load_state_dict(ck["env"])
-            td = ck["carrier"]
+            if "collector" in ck:
+                collector.load_state_dict(ck["collector"])
+            else:  # a checkpoint written before the collectors: one env and its carrier
+                collector.collector.env.base_env.load_state_dict(ck["env"])
+                collector.collector._carrier = ck["carrier"]
         set_rng_state(ck["rng"])
         it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]
         metrics.truncate(it)
@@ -335,8 +353,7 @@ def main(argv: list[str] | None = None) -> Path:
             "cost_value": cost_value.state_dict(), "loss": loss.state_dict(),
             "critic_opt": critics.optimizer.state_dict(),
             "policy_opt": policy_opt.state_dict() if policy_opt is not None else None,
-            "env": env.base_env.state_dict() if cfg.backend == "batched" else None,
-            "carrier": td, "rng": rng_state(),
+            "collector": collector.state_dict(), "rng": rng_state(),
         })  # fmt: skip
 
     guard = NonFiniteGuard({"actor": actor, "value": value, "cost_value": cost_value,
@@ -347,7 +364,7 @@ def main(argv: list[str] | None = None) -> Path:
     stop = GracefulStop().install()  # SIGINT / SIGTERM: finish the iteration, checkpoint, exit
     while not budget.reached(elapsed, steps) and not stop.requested:
         t0 = time.perf_counter()
-        batch, td = collect(env, actor, td, cfg.steps_per_iteration)
+        batch = collector.next()
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
         loss.estimate_advantages(batch)
@@ -361,6 +378,7 @@ def main(argv: list[str] | None = None) -> Path:
             tqdm.write(f"{it + 1:>5} update rolled back: non-finite {guard.last_reason}")
         elif cfg.normalize_inputs:  # after the update: each batch is judged by its own policy
             update_running_normalizers(actor, value, cost_value, x=batch["observation"])
+        collector.sync_weights()  # the workers' copies (direct: the same module)
         t2 = time.perf_counter()
         it, steps, elapsed = it + 1, steps + frames, elapsed + (t2 - t0)
         returns, costs = finished_episodes(batch)
@@ -384,6 +402,7 @@ def main(argv: list[str] | None = None) -> Path:
             checkpoint()
     bar.close()
     checkpoint()
+    collector.shutdown()
     stop.uninstall()
     if stop.requested:
         stop.exit(f"python recipes/safe_velocity.py --resume {run.path}")

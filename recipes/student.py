@@ -18,6 +18,7 @@ report.md with the same constraint table) and adds the teacher's evaluation for 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -29,7 +30,7 @@ choose_mujoco_gl()  # before mujoco is imported: OSMesa for the video where inst
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from torchrl.envs import InitTracker  # noqa: E402
-from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
+from torchrl.envs.utils import ExplorationType  # noqa: E402
 from torchrl.modules import set_recurrent_mode  # noqa: E402
 
 import envs  # noqa: E402
@@ -52,25 +53,44 @@ from torchrl_cmdp.training.checkpoint import (  # noqa: E402
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_cmdp.training.collect import make_collector  # noqa: E402
 from torchrl_cmdp.training.configs import parse_config  # noqa: E402
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- the loop's pieces
-def collect(env, student, teacher, td, steps: int, beta: float, gen: torch.Generator):
-    """Student acts (mean action), teacher labels; each env follows the teacher w.p. ``beta``."""
-    out = []
-    follow = torch.rand(env.batch_size, generator=gen) < beta
-    torch.set_num_threads(1)
-    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(steps):
-            label = teacher(td.select("observation", "privileged"))
-            td = student(td)
-            td["teacher_loc"], td["teacher_latent"] = label["loc"], label["latent"]
-            td["action"] = torch.where(follow[:, None], label["loc"], td["loc"])
-            step_td, td = env.step_and_maybe_reset(td)
-            out.append(step_td)
-    return torch.stack(out, dim=1).contiguous(), td
+class DaggerPolicy(torch.nn.Module):
+    """The student acts (its mean action), the teacher labels every step; the envs in
+    :attr:`follow` take the teacher's action instead (DAgger's β-mixture, one draw per env and
+    iteration: :meth:`draw`)."""
+
+    def __init__(self, student, teacher, num_envs: int) -> None:
+        super().__init__()
+        self.student, self.teacher = student, teacher
+        self.follow = torch.zeros(num_envs, dtype=torch.bool)
+
+    def draw(self, beta: float, gen: torch.Generator) -> None:
+        """Each env follows the teacher for the next batch with probability ``beta``."""
+        self.follow = torch.rand(self.follow.shape, generator=gen) < beta
+
+    def forward(self, td):
+        label = self.teacher(td.select("observation", "privileged"))
+        td = self.student(td)
+        td["teacher_loc"], td["teacher_latent"] = label["loc"], label["latent"]
+        td["action"] = torch.where(self.follow[:, None], label["loc"], td["loc"])
+        return td
+
+
+def make_dagger_collector(tcfg, student, teacher, num_envs: int, steps: int, seed: int):
+    """``(policy, collector)``: torchrl's direct collector over the student's env with
+    :class:`DaggerPolicy` (mean actions; the recipe draws ``policy.follow`` per iteration)."""
+    policy = DaggerPolicy(student, teacher, num_envs)
+    rng = rng_state()  # the collector's start-up reset must not move the run's RNG streams
+    collector = make_collector(functools.partial(student_env, tcfg, student), policy,
+                               num_envs=num_envs, steps=steps, seed=seed,
+                               exploration_type=ExplorationType.DETERMINISTIC)  # fmt: skip
+    set_rng_state(rng)
+    return policy, collector
 
 
 def distillation_loss(student, chunk, latent_weight: float):
@@ -96,21 +116,24 @@ def main(argv: list[str] | None = None) -> Path:
     gen = torch.Generator().manual_seed(cfg.seed)
 
     student = make_student(tcfg, task_layout(tcfg), cfg)
-    env = student_env(tcfg, student, cfg.num_envs, cfg.seed)
-    base = env.base_env
+    policy, collector = make_dagger_collector(tcfg, student, teacher, cfg.num_envs,
+                                              cfg.steps_per_iteration, cfg.seed)  # fmt: skip
+    base = collector.collector.env.base_env
     opt = torch.optim.Adam(student.parameters(), lr=cfg.lr)
     # the teacher run's constraints; the (recurrent) student is measured on the env's ten
     teacher_constraints = make_constraints(tcfg)
     constraints = teacher_constraints.measured
     metrics = MetricsLog(run.path / "metrics.csv")
     it, steps, elapsed = 0, 0, 0.0
-    td = env.reset()
     if resume:
-        ck = load_checkpoint(run.checkpoint, required=["iteration", "student", "env", "carrier"])
+        ck = load_checkpoint(run.checkpoint, required=["iteration", "student"])
         student.load_state_dict(ck["student"])
         opt.load_state_dict(ck["opt"])
-        base.load_state_dict(ck["env"])
-        td = ck["carrier"]
+        if "collector" in ck:
+            collector.load_state_dict(ck["collector"])
+        else:  # a checkpoint written before the collectors: one env and its carrier
+            base.load_state_dict(ck["env"])
+            collector.collector._carrier = ck["carrier"]
         set_rng_state(ck["rng"])
         gen.set_state(ck["gen"])
         it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]
@@ -123,7 +146,7 @@ def main(argv: list[str] | None = None) -> Path:
             {
                 "iteration": it, "steps": steps, "elapsed_s": elapsed,
                 "config": dataclasses.asdict(cfg), "student": student.state_dict(),
-                "opt": opt.state_dict(), "env": base.state_dict(), "carrier": td,
+                "opt": opt.state_dict(), "collector": collector.state_dict(),
                 "rng": rng_state(), "gen": gen.get_state(),
             },
         )  # fmt: skip
@@ -138,7 +161,8 @@ def main(argv: list[str] | None = None) -> Path:
     while not budget.reached(elapsed, steps) and not stop.requested:
         t0 = time.perf_counter()
         beta = max(0.0, 1.0 - it / max(1, cfg.beta_iterations))
-        batch, td = collect(env, student, teacher, td, cfg.steps_per_iteration, beta, gen)
+        policy.draw(beta, gen)
+        batch = collector.next()
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
         for _ in range(cfg.epochs):
@@ -180,6 +204,7 @@ def main(argv: list[str] | None = None) -> Path:
             checkpoint()
     bar.close()
     checkpoint()
+    collector.shutdown()
     stop.uninstall()
     if stop.requested:
         stop.exit(f"python recipes/student.py --resume {run.path}")

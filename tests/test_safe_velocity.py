@@ -2,6 +2,7 @@
 recorded velocities, SIGTERM + --resume equal to the uninterrupted run, errors naming the field."""
 
 import csv
+import functools
 import json
 import os
 import signal
@@ -20,7 +21,7 @@ TIMING = {"wall_s", "steps_per_s", "collect_s", "update_s"}
 sys.path.insert(0, str(ROOT / "recipes"))
 import safe_velocity  # noqa: E402
 
-from torchrl_cmdp.training.collect import collect  # noqa: E402
+from torchrl_cmdp.training.collect import make_collector  # noqa: E402
 
 
 def _env():
@@ -57,10 +58,10 @@ def test_smoke_run_writes_every_artefact(reference_run):
 def test_episode_cost_is_the_count_of_steps_over_the_threshold():
     # a low threshold so that both outcomes occur; a random policy over 1.5 episodes of Hopper
     cfg = safe_velocity.SafeVelocityConfig(env="Hopper", velocity_threshold=0.3).validate()
-    env = safe_velocity.make_env(cfg, 4, seed=0)
     actor, _, _ = safe_velocity.make_agent(cfg, 11, 3)
-    td = env.reset()
-    batch, _ = collect(env, actor, td, 300)
+    collector = make_collector(functools.partial(safe_velocity.make_env, cfg), actor, num_envs=4,
+                               steps=300, seed=0)  # the recipe's collection  # fmt: skip
+    batch = collector.next()
     returns, costs = safe_velocity.finished_episodes(batch)
     assert len(costs) >= 4  # Hopper falls: several episodes ended
     speed, reward = batch["next", "x_velocity"].numpy(), batch["next", "reward"][..., 0].numpy()

@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from legged.student import StudentConfig, make_student, student_env
+from legged.student import StudentConfig, make_student
 from legged.teacher import TeacherConfig, make_agent, make_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
@@ -55,10 +55,11 @@ def test_each_env_follows_the_teacher_for_the_whole_chunk_with_probability_beta(
     core, teacher, _ = parts
     torch.manual_seed(1)
     student = make_student(TCFG, core.layout, StudentConfig(hidden_size=8))
-    env = student_env(TCFG, student, 8, seed=3)
+    policy, collector = recipe.make_dagger_collector(TCFG, student, teacher, 8, 4, seed=3)
     gen = torch.Generator().manual_seed(7)
     follow = torch.rand(8, generator=torch.Generator().manual_seed(7)) < beta  # the same draw
-    batch, _ = recipe.collect(env, student, teacher, env.reset(), 4, beta, gen)
+    policy.draw(beta, gen)
+    batch = collector.next()
     teacher_acts = (batch["action"] == batch["teacher_loc"]).all(-1)  # [envs, T]
     student_acts = (batch["action"] == batch["loc"]).all(-1)
     assert (teacher_acts == follow[:, None]).all() and (student_acts == ~follow[:, None]).all()

@@ -59,6 +59,8 @@ __all__ = [
     "rng_state",
     "run_metadata",
     "save_checkpoint",
+    "state_from_tensor",
+    "state_to_tensor",
     "set_rng_state",
 ]
 
@@ -199,6 +201,22 @@ def _legacy_globals() -> list:
 
 
 # ----------------------------------------------------------------------------- save / load
+def state_to_tensor(state: Any) -> torch.Tensor:
+    """``state`` (anything :func:`encode` takes) as one uint8 tensor: a value every tensordict,
+    pipe and Ray object store carries (a NumPy RNG's 128-bit integers are not), read back by
+    :func:`state_from_tensor` without running code."""
+    buf = io.BytesIO()
+    torch.save(encode(state), buf)
+    return torch.frombuffer(bytearray(buf.getbuffer()), dtype=torch.uint8)
+
+
+def state_from_tensor(blob: torch.Tensor) -> Any:
+    """Inverse of :func:`state_to_tensor` (``weights_only`` loading: no code runs)."""
+    _load_registrants()
+    raw = io.BytesIO(blob.contiguous().numpy().tobytes())
+    return decode(torch.load(raw, map_location="cpu", weights_only=True))
+
+
 def save_checkpoint(path: str | Path, state: Mapping[str, Any]) -> Path:
     """Writes ``state`` to ``path`` atomically (temp file + fsync + rename).
 
