@@ -152,7 +152,6 @@ class BaseEnvState(Transform):
     def state_dict(self, *args, destination=None, prefix: str = "", keep_vars: bool = False):
         destination = {} if destination is None else destination
         base = self._base()
-        # an env without its own state (nn.Module's default: parameters/buffers) gives {}
         if type(base).state_dict is EnvBase.state_dict:  # an env without a state of its own
             return destination
         # one tensor: torchrl's workers send state dicts as tensordicts
