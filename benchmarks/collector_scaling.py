@@ -35,7 +35,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import save_plot, subplots, write_csv, write_markdown  # noqa: E402
+from _common import results_dir, save_plot, subplots, write_csv, write_markdown  # noqa: E402
 
 from legged.teacher import TeacherConfig, make_agent, make_constraints, make_env, task_layout  # noqa: E402
 from torchrl_cmdp.training.collect import CollectorConfig, make_collector  # noqa: E402
@@ -54,6 +54,16 @@ def hand_loop(env, policy, td, steps: int):
             step_td, td = env.step_and_maybe_reset(td)
             out.append(step_td)
     return torch.stack(out, dim=1).contiguous(), td
+
+
+def _number(text: str):
+    try:
+        return int(text)
+    except ValueError:
+        try:
+            return float(text)
+        except ValueError:
+            return text
 
 
 def _timed(fn) -> float:
@@ -149,28 +159,42 @@ def training_rows(args) -> list[dict]:
 
 def projection(rows: list[dict], args) -> tuple[list[dict], str]:
     """W workers on W machines, from the measured per-worker collection rate and update time."""
-    per = {(r["part"], r["mode"], r["workers"]): r for r in rows}
+    per = {(r["part"], r["mode"], int(r["workers"])): r for r in rows}
     worker = per.get(("collection", "multisync", 1)) or per[("collection", "direct", 1)]
-    train = per[("training", "direct", 1)]
     batch = args.envs_per_worker * args.steps
-    t_collect = batch / worker["steps_per_s"]  # per iteration, any W (weak scaling)
-    t_update = train["update_s"]  # for one worker's batch; the update is linear in the batch
+    t_collect = batch / float(worker["steps_per_s"])  # per iteration, any W (weak scaling)
+    # the update's time vs its batch, affine through the measured points (W = 1 direct, and the
+    # largest W of multisync): a fixed part (line search, critic set-up) + a per-sample part
+    points = [(batch, float(per[("training", "direct", 1)]["update_s"]))]
+    multi = [r for r in rows if r["part"] == "training" and r["mode"] == "multisync"]
+    if multi:
+        big = max(multi, key=lambda r: int(r["workers"]))
+        if int(big["workers"]) > 1:
+            points.append((int(big["workers"]) * batch, float(big["update_s"])))
+    if len(points) == 2:
+        (b1, u1), (b2, u2) = points
+        per_sample = (u2 - u1) / (b2 - b1)
+        fixed = u1 - per_sample * b1
+    else:
+        per_sample, fixed = points[0][1] / points[0][0], 0.0
     out = []
     for W in (1, 2, 4, 8, 16, 32, 64):
-        t = t_collect + W * t_update
-        out.append({"W": W, "batch": W * batch, "collect_s": t_collect, "update_s": W * t_update,
-                    "steps_per_s": W * batch / t, "learner_share": W * t_update / t})  # fmt: skip
-    w_star = t_collect / t_update
+        update = fixed + per_sample * W * batch
+        t = t_collect + update
+        out.append({"W": W, "batch": W * batch, "collect_s": t_collect, "update_s": update,
+                    "steps_per_s": W * batch / t, "learner_share": update / t})  # fmt: skip
+    half = next((r["W"] for r in out if r["learner_share"] >= 0.5), None)
     text = (
         f"\n**Projection** (W machines, one worker each, {args.envs_per_worker} robots × "
         f"{args.steps} steps per worker): collection takes {t_collect:.2f} s per iteration on "
-        f"any W (measured per-worker rate {worker['steps_per_s']:.0f} steps/s), the learner's "
-        f"update {t_update:.2f} s per worker's batch (measured, direct), linear in the batch "
-        "(GAE, the Fisher products on a fixed fraction, the critic epochs). The learner's share "
-        f"passes one half at W ≈ {w_star:.1f}; from there adding workers raises the batch, not "
-        f"the rate, which tends to {batch / t_update:.0f} steps/s (the update's own rate): "
-        "beyond it the learner is the bottleneck — a GPU learner, or fewer Fisher samples / "
-        "critic epochs per step, moves it.\n\n"
+        f"any W (the measured per-worker rate, {float(worker['steps_per_s']):.0f} steps/s, "
+        "assumed to hold on a machine of its own; the weight sync is in it), the learner's update "
+        f"{fixed:.2f} s + {per_sample * 1e6:.1f} µs per sample (an affine fit through the measured "
+        f"updates {', '.join(f'{u:.2f} s at {b}' for b, u in points)}). The learner's share of an "
+        f"iteration passes one half at W = {half}; from there adding workers raises the batch "
+        f"more than the rate, which tends to {1 / per_sample:.0f} steps/s (the update's own "
+        "per-sample rate): beyond it the learner is the bottleneck — a GPU learner, or fewer "
+        "Fisher samples / critic epochs per sample, moves it.\n\n"
         "| W | batch | collect s | update s | steps/s | learner share |\n|---|---|---|---|---|---|\n"
         + "\n".join(
             f"| {r['W']} | {r['batch']} | {r['collect_s']:.2f} | {r['update_s']:.2f} | "
@@ -193,10 +217,20 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--iterations", type=int, default=5, help="recipe iterations per training case")
     p.add_argument("--ray-address", default=None)
     p.add_argument("--skip-training", action="store_true")
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rewrite the markdown and plot from the existing CSV (no measurement)",
+    )
     args = p.parse_args(argv)
-    rows = collection_rows(args)
-    if not args.skip_training:
-        rows += training_rows(args)
+    if args.report_only:
+        with open(results_dir() / "collector_scaling.csv") as f:
+            rows = [{k: _number(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+        args.skip_training = not any(r["part"] == "training" for r in rows)
+    else:
+        rows = collection_rows(args)
+        if not args.skip_training:
+            rows += training_rows(args)
     hand = next(r for r in rows if r["mode"] == "hand loop")["steps_per_s"]
     for r in rows:
         if r["part"] == "collection":
