@@ -60,7 +60,7 @@ from torchrl_cmdp.training.checkpoint import (  # noqa: E402
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cmdp.training.collect import CollectorWorkerError, PolicyCollector, make_collector  # noqa: E402
+from torchrl_cmdp.training.collect import PolicyCollector, exit_on_worker_failure, make_collector  # noqa: E402
 from torchrl_cmdp.training.configs import load_config, parse_config  # noqa: E402
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder  # noqa: E402
 
@@ -239,12 +239,8 @@ def main(argv: list[str] | None = None) -> Path:
             actor.net.head.set_std(std)
             if hasattr(updater, "max_kl"):
                 updater.max_kl = cfg.max_kl * (cfg.init_std / std) ** 2
-        try:
+        with exit_on_worker_failure(f"python recipes/ipo_teacher.py --resume {run.path}"):
             batch = collector.next()
-        except CollectorWorkerError as err:  # the last checkpoint is intact
-            raise SystemExit(
-                f"error: {err}; resume: python recipes/ipo_teacher.py --resume {run.path}"
-            ) from None
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
         if fresh_heads and not reward_only:  # new heads predict nothing yet: fit them first

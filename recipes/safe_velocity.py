@@ -53,7 +53,7 @@ from torchrl_cmdp.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cmdp.training.collect import CollectorConfig, CollectorWorkerError, make_collector
+from torchrl_cmdp.training.collect import CollectorConfig, exit_on_worker_failure, make_collector
 from torchrl_cmdp.training.configs import check_fields, parse_config, run_field_rules
 from torchrl_cmdp.training.runs import Budget, GracefulStop, MetricsLog, NonFiniteGuard, RunFolder
 from torchrl_cmdp.transforms import SafetyVelocityCost
@@ -364,12 +364,8 @@ def main(argv: list[str] | None = None) -> Path:
     stop = GracefulStop().install()  # SIGINT / SIGTERM: finish the iteration, checkpoint, exit
     while not budget.reached(elapsed, steps) and not stop.requested:
         t0 = time.perf_counter()
-        try:
+        with exit_on_worker_failure(f"python recipes/safe_velocity.py --resume {run.path}"):
             batch = collector.next()
-        except CollectorWorkerError as err:  # the last checkpoint is intact
-            raise SystemExit(
-                f"error: {err}; resume: python recipes/safe_velocity.py --resume {run.path}"
-            ) from None
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
         loss.estimate_advantages(batch)

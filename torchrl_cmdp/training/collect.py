@@ -43,6 +43,7 @@ Example (a direct collector over a toy batched env; the batch is ``[num_envs, st
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 from collections.abc import Callable
@@ -61,6 +62,7 @@ __all__ = [
     "CollectorConfig",
     "CollectorWorkerError",
     "PolicyCollector",
+    "exit_on_worker_failure",
     "make_collector",
 ]
 
@@ -170,6 +172,16 @@ class BaseEnvState(Transform):
 class CollectorWorkerError(RuntimeError):
     """A collector's worker died or failed (the message names the mode and torchrl's or Ray's
     reason); the recipes exit on it with the command that resumes from the last checkpoint."""
+
+
+@contextlib.contextmanager
+def exit_on_worker_failure(resume_command: str):
+    """A recipe's guard around :meth:`PolicyCollector.next`: a dead worker ends the run with one
+    line naming the command that resumes it (the last checkpoint is intact)."""
+    try:
+        yield
+    except CollectorWorkerError as err:
+        raise SystemExit(f"error: {err}; resume: {resume_command}") from None
 
 
 def _worker_failures() -> tuple[type[BaseException], ...]:
