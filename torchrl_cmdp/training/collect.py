@@ -23,19 +23,15 @@ its workers' first policy step sees the observation of the worker's start-up res
 lives inside the worker, which torchrl does not checkpoint), and the workers' action-sampling
 RNG restarts from their seeds.
 
-Example (a direct collector over a toy batched env; the batch is ``[num_envs, steps]``):
+Example (a direct collector over 4 batched Hoppers; the batch is ``[num_envs, steps]``):
     >>> import torch
-    >>> from functools import partial
     >>> from tensordict.nn import TensorDictModule
-    >>> from torchrl.envs import PendulumEnv
-    >>> from torchrl_cmdp.training.collect import CollectorConfig, make_collector
-    >>> def pendulums(num_envs: int, seed: int):
-    ...     env = PendulumEnv(batch_size=[num_envs])
-    ...     env.set_seed(seed)
-    ...     return env
-    >>> policy = TensorDictModule(torch.nn.LazyLinear(1), ["th"], ["action"])
-    >>> _ = policy(PendulumEnv(batch_size=[4]).reset())  # materialise the lazy layer
-    >>> col = make_collector(pendulums, policy, num_envs=4, steps=10, seed=0)
+    >>> from envs import BatchedGymAgent
+    >>> from torchrl_cmdp.training.collect import make_collector
+    >>> def hoppers(num_envs: int, seed: int):  # picklable: the workers of multisync/ray call it
+    ...     return BatchedGymAgent("Hopper", num_envs, seed=seed)
+    >>> policy = TensorDictModule(torch.nn.Linear(11, 3), ["observation"], ["action"])
+    >>> col = make_collector(hoppers, policy, num_envs=4, steps=10, seed=0)
     >>> col.next().batch_size
     torch.Size([4, 10])
     >>> col.shutdown()
@@ -125,11 +121,11 @@ class BaseEnvState(Transform):
     its own key and restores it on ``load_state_dict``. A no-op on data.
 
     Example:
-        >>> from torchrl.envs import PendulumEnv, TransformedEnv
+        >>> from torchrl.envs import TransformedEnv
         >>> from envs import BatchedGymAgent
         >>> env = TransformedEnv(BatchedGymAgent("Hopper", 2, seed=0), BaseEnvState())
         >>> list(env.transform.state_dict())
-        ['0.base_env_state']
+        ['base_env_state']
     """
 
     KEY = "base_env_state"
