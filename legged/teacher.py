@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
 from torch import nn
 from torchrl.envs import Transform, TransformedEnv
 from torchrl.modules import MLP, ValueOperator
@@ -45,6 +46,7 @@ __all__ = [
     "make_optimiser",
     "StaggerEpisodes",
     "env_diagnostics",
+    "load_diagnostic_state",
     "train_env",
     "scheduled_std",
     "task_layout",
@@ -504,6 +506,19 @@ def train_env(
     env = make_env(cfg, num_envs, seed, constraints)
     env.append_transform(StaggerEpisodes(stagger))
     return env
+
+
+def load_diagnostic_state(core: envs.LocomotionCore, state: dict) -> None:
+    """Loads into ``core`` only what :func:`env_diagnostics` reads from an env state (the terrain
+    curriculum, the tiles' stages, the command curriculum): a never-stepped copy of a worker's
+    env reads the worker's figures without rebuilding terrain or randomisation."""
+    if core.command_focus is not None and state.get("command_focus") is not None:
+        core.command_focus.load_state_dict(state["command_focus"])
+    tiles = state.get("tiles")
+    if core.tiles is not None and tiles is not None:
+        core.tiles.tile_stage = np.array(tiles["tile_stage"])
+        if core.curriculum is not None:
+            core.curriculum.load_state_dict(tiles["curriculum"])
 
 
 def env_diagnostics(core: envs.LocomotionCore) -> dict[str, float]:

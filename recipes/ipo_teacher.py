@@ -41,6 +41,7 @@ from legged.teacher import (  # noqa: E402
     PRESETS,
     TeacherConfig,
     env_diagnostics,
+    load_diagnostic_state,
     make_agent,
     make_constraints,
     make_env,
@@ -185,7 +186,7 @@ def main(argv: list[str] | None = None) -> Path:
             return env_diagnostics(core)
         rows = []
         for state in worker_states():
-            base.load_state_dict(state)
+            load_diagnostic_state(core, state)
             rows.append(env_diagnostics(core))
         return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
@@ -240,6 +241,9 @@ def main(argv: list[str] | None = None) -> Path:
             if hasattr(updater, "max_kl"):
                 updater.max_kl = cfg.max_kl * (cfg.init_std / std) ** 2
         with exit_on_worker_failure(f"python recipes/ipo_teacher.py --resume {run.path}"):
+            # the workers collect with the policy as it is now: after the last update, the
+            # normaliser's statistics, a resume's loaded weights, the std schedule (direct: no-op)
+            collector.sync_weights()
             batch = collector.next()
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
@@ -272,7 +276,6 @@ def main(argv: list[str] | None = None) -> Path:
         elif cfg.normalize_inputs:  # after the update, so each batch is judged by its own policy
             x = torch.cat([batch["observation"], batch["privileged"]], dim=-1)
             update_running_normalizers(actor, value, cost_value, x=x)
-        collector.sync_weights()  # the workers' copies (direct: the same module)
         t2 = time.perf_counter()
         it += 1
         steps += frames

@@ -365,6 +365,9 @@ def main(argv: list[str] | None = None) -> Path:
     while not budget.reached(elapsed, steps) and not stop.requested:
         t0 = time.perf_counter()
         with exit_on_worker_failure(f"python recipes/safe_velocity.py --resume {run.path}"):
+            # the workers collect with the policy as it is now: after the last update, the
+            # normaliser's statistics, a resume's loaded weights, the std schedule (direct: no-op)
+            collector.sync_weights()
             batch = collector.next()
         t1 = time.perf_counter()
         torch.set_num_threads(cfg.update_threads)
@@ -379,7 +382,6 @@ def main(argv: list[str] | None = None) -> Path:
             tqdm.write(f"{it + 1:>5} update rolled back: non-finite {guard.last_reason}")
         elif cfg.normalize_inputs:  # after the update: each batch is judged by its own policy
             update_running_normalizers(actor, value, cost_value, x=batch["observation"])
-        collector.sync_weights()  # the workers' copies (direct: the same module)
         t2 = time.perf_counter()
         it, steps, elapsed = it + 1, steps + frames, elapsed + (t2 - t0)
         returns, costs = finished_episodes(batch)

@@ -81,8 +81,34 @@ def test_direct_collector_gives_the_hand_loops_batches_bit_for_bit():
     torch.set_rng_state(rng)
     assert_same(col.next().clone(), first)
     assert_same(col.next().clone(), second)  # across the batch boundary: the carrier
-    assert not col.next()["loc"].requires_grad
+    # the learner's own module, not a copy: an in-place update shows in the next batch at once
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.mul_(0.5)
+    batch = col.next()
+    assert not batch["loc"].requires_grad
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        loc = actor(batch.select("observation", "privileged").clone())["loc"]
+    assert torch.equal(batch["loc"], loc)
     col.shutdown()
+
+
+def test_stagger_episodes_fires_once_after_the_first_reset_and_not_when_disabled():
+    from legged.teacher import StaggerEpisodes
+
+    counts = {}
+    for enabled in (True, False):
+        env = MAKE_ENV(N, 0)
+        env.append_transform(StaggerEpisodes(enabled))
+        env.reset()
+        core = env.base_env.core
+        counts[enabled] = core.step_count.copy()
+        core.step_count[:] = 7
+        env.reset()  # a later full reset: episodes start over, no second stagger
+        assert (core.step_count == 0).all()
+    assert (counts[False] == 0).all()
+    assert len(set(counts[True].tolist())) > N // 2  # spread over the episode
+    assert counts[True].max() < CFG.task.max_episode_steps
 
 
 def test_direct_state_dict_resumes_bit_for_bit():
@@ -225,24 +251,30 @@ def _rows(run: Path) -> list[dict]:
 @pytest.mark.parametrize("mode", ["multisync", pytest.param("ray", marks=pytest.mark.skipif(
     not HAS_RAY, reason="Ray not installed: pip install -e '.[distributed]'"))])  # fmt: skip
 def test_teacher_smoke_on_two_workers_sigterm_and_resume(mode, tmp_path):
-    """The smoke preset on 2 workers: SIGTERM after a checkpoint, then --resume ends the run with
-    every row and the report, each worker's simulators continuing from the saved state."""
+    """The smoke preset on 2 workers: stopped after a checkpoint (multisync: Ctrl-C to the whole
+    process group; ray: SIGTERM), then --resume ends the run with every row and the report, each
+    worker's simulators continuing from the saved state."""
     run = tmp_path / "r"
     recipe = ROOT / "recipes" / "ipo_teacher.py"
     cmd = [sys.executable, str(recipe), "--preset", "smoke", "--video", "false",
            "--collector", mode, "--collector-workers", "2", "--output-dir", str(tmp_path),
            "--run-name", "r"]  # fmt: skip
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+                            text=True, start_new_session=True)  # fmt: skip
     deadline = time.time() + 400
     while time.time() < deadline and proc.poll() is None:
         if (run / "checkpoints" / "latest.pt").exists() and len(_rows(run)) >= 2:
             break
         time.sleep(0.05)
     assert proc.poll() is None, "the run ended before the signal: " + proc.stderr.read()[-2000:]
-    proc.send_signal(signal.SIGTERM)
+    # multisync: Ctrl-C, which reaches the workers too (they must outlive it); ray: SIGTERM
+    sig = signal.SIGINT if mode == "multisync" else signal.SIGTERM
+    if mode == "multisync":
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     _, err = proc.communicate(timeout=300)
-    assert proc.returncode == 128 + signal.SIGTERM, err[-3000:]
+    assert proc.returncode == 128 + sig, err[-3000:]
     stopped = _rows(run)
     assert 2 <= len(stopped) < 6 and not (run / "eval.json").exists()
     ck = load_checkpoint(run / "checkpoints" / "latest.pt")

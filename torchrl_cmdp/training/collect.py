@@ -10,10 +10,13 @@ torchrl collector a :class:`CollectorConfig` names:
 * ``ray`` — :class:`torchrl.collectors.distributed.RayCollector` with ``W`` remote workers
   (``ray_address="auto"`` joins a running cluster; none: a local Ray with ``W`` CPUs).
 
-Every mode yields batches of the same shape, ``[num_envs, steps]``, and the same keys, so a
-recipe's update is one code path. After each policy update the recipe calls
-:meth:`PolicyCollector.sync_weights` (a no-op for ``direct``): parameters *and buffers* travel,
-so the running input normaliser's statistics reach the workers with the weights.
+Every mode yields batches of the same shape, ``[num_envs, steps]``, and the same keys (the
+worker modes add torchrl's ``("collector", ·)`` entries), so a recipe's update is one code path.
+Right before each batch the recipe calls :meth:`PolicyCollector.sync_weights` (a no-op for
+``direct``): parameters *and buffers* travel, so whatever changed the policy since the last
+batch — the update, the running input normaliser's statistics, a resume's loaded weights, a std
+schedule — is what the workers collect with. Workers ignore SIGINT: a Ctrl-C, which reaches the
+whole process group, stops the learner, which checkpoints and then shuts the workers down.
 
 :meth:`PolicyCollector.state_dict` holds what a checkpoint needs to continue: every worker's env
 state (through :class:`BaseEnvState`: curriculum, randomisation, RNG, simulator state) and, for
@@ -42,6 +45,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import signal
 from collections.abc import Callable
 from typing import Any
 
@@ -323,8 +327,11 @@ class _WorkerEnv:
         )
 
     def __call__(self) -> TransformedEnv:
-        if self.seed_torch:
+        if self.seed_torch:  # in a worker process
             torch.manual_seed(self.seed)
+            # Ctrl-C reaches the whole process group: the learner finishes its iteration,
+            # checkpoints and shuts the workers down, which must still be there to answer
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         env = self.make_env(self.num_envs, self.seed)
         if not isinstance(env, TransformedEnv):
             env = TransformedEnv(env)
@@ -394,7 +401,9 @@ def make_collector(
     if config.collector == "direct":
         # the learner's own torch RNG samples the actions, as the hand loop did
         env = _WorkerEnv(make_env, n, seed, seed_torch=False)()
-        col = Collector(env, **policy_kw, return_same_td=True, track_traj_ids=False,
+        # return_same_td=False: each batch is a copy, so the keys a recipe writes into it
+        # (advantages, targets) never carry over into the next one
+        col = Collector(env, **policy_kw, return_same_td=False, track_traj_ids=False,
                         auto_register_policy_transforms=False, **common)  # fmt: skip
         return PolicyCollector(col, config, num_envs, steps)
     factories = [
