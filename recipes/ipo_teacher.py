@@ -37,18 +37,16 @@ import envs  # noqa: E402
 from envs.command_response import command_response, command_response_table  # noqa: E402
 from envs.evaluation import evaluate_policy, tracking_error_parts  # noqa: E402
 from envs.report import constraint_line, write_report  # noqa: E402
+from legged.collection import env_diagnostics, load_diagnostic_state, train_env  # noqa: E402
 from legged.teacher import (  # noqa: E402
     PRESETS,
     TeacherConfig,
-    env_diagnostics,
-    load_diagnostic_state,
     make_agent,
     make_constraints,
     make_env,
     make_optimiser,
     scheduled_std,
     task_layout,
-    train_env,
 )
 from torchrl_cmdp.modules import update_running_normalizers  # noqa: E402
 from torchrl_cmdp.objectives import PPOLagLoss, ValueAndCostCriticLoss  # noqa: E402

@@ -94,7 +94,7 @@ def test_direct_collector_gives_the_hand_loops_batches_bit_for_bit():
 
 
 def test_stagger_episodes_fires_once_after_the_first_reset_and_not_when_disabled():
-    from legged.teacher import StaggerEpisodes
+    from legged.collection import StaggerEpisodes
 
     counts = {}
     for enabled in (True, False):
