@@ -102,7 +102,6 @@ def main(argv: list[str] | None = None) -> Path:
         critic_opt.load_state_dict(ck["critic_opt"])
         if policy_opt is not None:
             policy_opt.load_state_dict(ck["policy_opt"])
-        collector_state = ck.get("collector")
         set_rng_state(ck["rng"])
         it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]
         metrics.truncate(it)
@@ -149,7 +148,6 @@ def main(argv: list[str] | None = None) -> Path:
             print(f"initialised from {cfg.init_from} (its iteration {ck.get('iteration')}); "
                   f"constraints added {lineage['constraints_added']}, removed "
                   f"{lineage['constraints_removed']}, limits changed {lineage['limits_changed']}")  # fmt: skip
-        collector_state = None
 
     # The batched env, in this process (collector "direct") or one per worker process; its
     # episodes are staggered after its first reset, except when a run resumes.
@@ -165,12 +163,8 @@ def main(argv: list[str] | None = None) -> Path:
     else:  # a local copy of one worker's env, never stepped: it reads the workers' states
         env = make_env(cfg, cfg.num_envs // cfg.collection.collector_workers, cfg.seed, constraints)
     base, core = env.base_env, env.base_env.core
-    if collector_state is not None:
-        collector.load_state_dict(collector_state)
-    elif resume:  # a checkpoint written before the collectors: one env and its carrier
-        collector.load_state_dict({"mode": "direct", "workers": 1, "carrier": ck["carrier"],
-                                   "envs": [collector.state_dict()["envs"][0]]})  # fmt: skip
-        base.load_state_dict(ck["env"])
+    if resume:
+        collector.restore(ck)
 
     def worker_states() -> list[dict]:
         """Every worker's env state (direct: this process's env, live)."""

@@ -335,11 +335,7 @@ def main(argv: list[str] | None = None) -> Path:
         if policy_opt is not None:
             policy_opt.load_state_dict(ck["policy_opt"])
         if cfg.backend == "batched":  # gymnasium's envs cannot be restored: episodes restart
-            if "collector" in ck:
-                collector.load_state_dict(ck["collector"])
-            else:  # a checkpoint written before the collectors: one env and its carrier
-                collector.collector.env.base_env.load_state_dict(ck["env"])
-                collector.collector._carrier = ck["carrier"]
+            collector.restore(ck)
         set_rng_state(ck["rng"])
         it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]
         metrics.truncate(it)

@@ -129,11 +129,7 @@ def main(argv: list[str] | None = None) -> Path:
         ck = load_checkpoint(run.checkpoint, required=["iteration", "student"])
         student.load_state_dict(ck["student"])
         opt.load_state_dict(ck["opt"])
-        if "collector" in ck:
-            collector.load_state_dict(ck["collector"])
-        else:  # a checkpoint written before the collectors: one env and its carrier
-            base.load_state_dict(ck["env"])
-            collector.collector._carrier = ck["carrier"]
+        collector.restore(ck)
         set_rng_state(ck["rng"])
         gen.set_state(ck["gen"])
         it, steps, elapsed = ck["iteration"], ck["steps"], ck["elapsed_s"]

@@ -126,6 +126,29 @@ def test_direct_state_dict_resumes_bit_for_bit():
         other.load_state_dict({**state, "mode": "multisync", "workers": 2})
 
 
+def test_restore_takes_a_checkpoint_of_either_format():
+    """A run's checkpoint holds ``"collector"`` (state_dict); one from before the collectors
+    holds the env's own state and the carrier: both continue the same batches."""
+    actor = _actor()
+    col = make_collector(MAKE_ENV, actor, num_envs=N, steps=T, seed=2)
+    col.next()
+    new_format = {"collector": col.state_dict()}
+    legacy = {"env": col.collector.env.base_env.state_dict(), "carrier": col.carrier.clone()}
+    rng = torch.get_rng_state()
+    expected = col.next().clone()
+    for ck in (new_format, legacy):
+        torch.manual_seed(7)
+        other = make_collector(MAKE_ENV, actor, num_envs=N, steps=T, seed=2)
+        other.restore(ck)
+        torch.set_rng_state(rng)
+        assert_same(other.next(), expected)
+    with pytest.raises(KeyError, match=r"no 'collector' entry .* it has \['iteration'\]"):
+        other.restore({"iteration": 3})
+    other.config = CollectorConfig(collector="multisync", collector_workers=2)  # as a W=2 run
+    with pytest.raises(ValueError, match="from before the collectors.*--collector direct"):
+        other.restore(legacy)
+
+
 def test_base_env_state_carries_the_simulator_through_the_transforms_state_dict():
     actor = _actor()
     a, b = MAKE_ENV(N, 0), MAKE_ENV(N, 99)

@@ -46,7 +46,7 @@ import contextlib
 import dataclasses
 import os
 import signal
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
@@ -303,6 +303,27 @@ class PolicyCollector:
         for worker, env_state in zip(workers, envs):
             worker["env_state_dict"] = env_state
         self.collector.load_state_dict(current)
+
+    def restore(self, checkpoint: Mapping[str, Any]) -> None:
+        """Restores the collection state of a run's checkpoint: its ``"collector"`` entry
+        (:meth:`state_dict`), or the ``"env"`` + ``"carrier"`` entries that checkpoints written
+        before the collectors hold (one env in this process: ``direct`` only)."""
+        if "collector" in checkpoint:
+            self.load_state_dict(checkpoint["collector"])
+            return
+        if "env" not in checkpoint or "carrier" not in checkpoint:
+            raise KeyError(
+                "collector: the checkpoint has no 'collector' entry (nor the 'env' and 'carrier' "
+                f"of a run from before the collectors); it has {sorted(checkpoint)}"
+            )
+        if self.mode != "direct" or self.config.collector_workers != 1:
+            raise ValueError(
+                "collector: this checkpoint is from before the collectors (one env in the "
+                f"learner's process); resume it with --collector direct, not {self.mode!r} with "
+                f"{self.config.collector_workers} workers"
+            )
+        self.collector.env.base_env.load_state_dict(checkpoint["env"])
+        self.collector._carrier = checkpoint["carrier"]
 
     def shutdown(self) -> None:
         self.collector.shutdown()
