@@ -1,0 +1,84 @@
+"""Issue 27's named weak tests, each run against the bug it is named for: every mutation is
+applied alone to a scratch copy of the tree, then the test named for it must fail. Writes
+benchmarks/results/mutation/weak_tests.md. Usage: python benchmarks/weak_tests.py
+"""
+
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1]
+CASES = [
+    (
+        "envs/physics.py",
+        "self.models = models if models is not None else [self.model] * self.N",
+        "self.models = [self.model] * self.N",
+        "tests/test_randomization.py::test_the_simulation_steps_each_env_with_its_own_model",
+        "every env steps the nominal MjModel (randomisation never reaches the physics)",
+    ),
+    (
+        "torchrl_cmdp/transforms/terms.py",
+        "diff = a != b",
+        "diff = a == b",
+        "tests/test_locomotion.py::test_gait_cost_follows_swing_iff_sin_phase_negative",
+        "MismatchFraction's comparison inverted",
+    ),
+    (
+        "torchrl_cmdp/training/checkpoint.py",
+        "versions[name] = metadata.version(name)",
+        'versions[name] = "0.0"',
+        "tests/test_checkpoint.py::test_run_metadata_names_versions_and_commit",
+        "run metadata records a wrong version",
+    ),
+    (
+        "envs/evaluation.py",
+        'zip(("vx", "vy", "wz"), part)',
+        'zip(("vy", "vx", "wz"), part)',
+        "tests/test_evaluation.py::test_tracking_error_parts_tell_the_three_axes_apart",
+        "tracking-error parts with v_x and v_y swapped",
+    ),
+    (
+        "envs/physics.py",
+        "return self.tiles.height(xy, rows)",
+        "return self.tiles.height(xy, rows) + 0.003",
+        "tests/test_terrain_env.py::test_terrain_height_equals_mujoco_ray_under_each_env",
+        "terrain height biased by 3 mm",
+    ),
+]
+rows = []
+for path, old, new, test, what in CASES:
+    dst = Path(tempfile.gettempdir()) / "weak_tests"
+    shutil.rmtree(dst, ignore_errors=True)
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard"], cwd=SRC, capture_output=True, text=True
+    ).stdout.split()
+    for f in files:
+        if f.startswith("benchmarks/results/"):
+            continue
+        (dst / f).parent.mkdir(parents=True, exist_ok=True)
+        if (SRC / f).is_file():
+            shutil.copy2(SRC / f, dst / f)
+    text = (dst / path).read_text()
+    assert text.count(old) == 1, (path, old)
+    (dst / path).write_text(text.replace(old, new))
+    r = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", test],
+        cwd=dst,
+        capture_output=True,
+        text=True,
+    )
+    res = "fails" if r.returncode == 1 else f"rc={r.returncode}"
+    rows.append(f"| {what} | `{path}`: `{old}` → `{new}` | `{test.split('::')[1]}` | {res} |")
+    print(rows[-1], flush=True)
+out = [
+    "# Issue 27's weak tests against their bugs",
+    "",
+    "Command: `python benchmarks/weak_tests.py` (each mutation applied alone to a scratch copy, then the named test).",
+    "",
+    "| bug | mutation | test | result |",
+    "|---|---|---|---|",
+    *rows,
+]
+SRC / "benchmarks" / "results" / "mutation" / "weak_tests.md".write_text("\n".join(out) + "\n")
