@@ -4,7 +4,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: install test test-all lint demo train mutation
+.PHONY: install test test-all lint demo train mutation coverage
 
 install: $(BIN)/.installed
 
@@ -36,3 +36,8 @@ train: install
 mutation: install
 	$(BIN)/pip install -q "mutmut>=3.10,<4"
 	$(BIN)/python benchmarks/mutation_report.py
+
+# Line coverage per package and the public API no test runs: benchmarks/results/coverage/
+coverage: install
+	$(BIN)/pip install -q "pytest-cov>=5"
+	$(BIN)/python benchmarks/coverage_report.py

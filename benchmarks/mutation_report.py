@@ -11,6 +11,10 @@ and ``survivors.txt`` (each surviving non-equivalent mutant's diff).
 Usage (``make mutation`` installs mutmut and runs this):
     python benchmarks/mutation_report.py            # mutmut run, then the report
     python benchmarks/mutation_report.py --no-run   # the report of the last run
+    python benchmarks/mutation_report.py --modules torchrl_cmdp.optim.cpo   # re-measure these
+        # modules only; the other modules keep their rows of the committed mutation.csv
+
+Each module's row records the commit it was measured at (``-dirty`` with uncommitted edits).
 """
 
 from __future__ import annotations
@@ -58,6 +62,26 @@ def read_equivalent() -> dict[str, str]:
     return {r[0]: (r[1] if len(r) > 1 else "") for r in rows}
 
 
+def git_commit() -> str:
+    """The tree's commit, ``-dirty`` when it has uncommitted edits (the report itself aside)."""
+    rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                         text=True).stdout.strip()  # fmt: skip
+    dirty = subprocess.run(["git", "status", "--porcelain", "--", ".", ":!benchmarks/results"],
+                           cwd=ROOT, capture_output=True, text=True).stdout.strip()  # fmt: skip
+    return rev + ("-dirty" if dirty else "")
+
+
+def read_rows() -> list[dict]:
+    """The committed ``mutation.csv`` (modules measured earlier)."""
+    path = OUT / "mutation.csv"
+    if not path.is_file():
+        return []
+    with open(path) as f:
+        return [{**r, **{k: int(r[k]) for k in ("killed", "survived", "equivalent", "total")},
+                 "score": float(r["score"]), "commit": r.get("commit") or "?"}
+                for r in csv.DictReader(f)]  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--no-run", action="store_true", help="report the last run only")
@@ -78,25 +102,38 @@ def main(argv: list[str] | None = None) -> None:
             survivors.append(name)
     OUT.mkdir(parents=True, exist_ok=True)
     kinds = ["killed", "survived", "equivalent"]
+    commit = git_commit()
     rows = [{"module": m, **{k: c[k] for k in kinds}, "total": sum(c.values()),
-             "score": c["killed"] / max(1, c["killed"] + c["survived"])}
+             "score": c["killed"] / max(1, c["killed"] + c["survived"]), "commit": commit}
             for m, c in sorted(counts.items())]  # fmt: skip
+    if args.modules:  # the other modules: as last measured
+        kept = [r for r in read_rows() if r["module"] not in counts]
+        old_survivors = (
+            (OUT / "survivors.txt").read_text() if (OUT / "survivors.txt").is_file() else ""
+        )
+        survivors_kept = [b for b in old_survivors.split("\n\n") if b.strip()
+                          and not any(f" {m}." in b or b.startswith(m) for m in args.modules)]  # fmt: skip
+        rows = sorted(rows + kept, key=lambda r: r["module"])
+    else:
+        survivors_kept = []
     with open(OUT / "mutation.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["module"])
+        w = csv.DictWriter(f, fieldnames=["module", *kinds, "total", "score", "commit"])
         w.writeheader()
         w.writerows(rows)
     lines = ["# Mutation testing", "", "Command: `make mutation` (= `python benchmarks/mutation_report.py`"
              " after installing mutmut); modules and tests: `[tool.mutmut]` in pyproject.toml. Score ="
              " killed / (killed + survived); equivalent mutants (`equivalent.txt`, one reason each)"
-             " are left out of it.", "", "| module | killed | survived | equivalent | score |",
-             "|---|---|---|---|---|"]  # fmt: skip
+             " are left out of it.", "", "| module | killed | survived | equivalent | score | commit |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
     lines += [f"| `{r['module']}` | {r['killed']} | {r['survived']} | {r['equivalent']} | "
-              f"{r['score']:.2f} |" for r in rows]  # fmt: skip
-    lines += ["", f"Surviving non-equivalent mutants: {len(survivors)} (diffs in `survivors.txt`)."]
+              f"{r['score']:.2f} | {r['commit']} |" for r in rows]  # fmt: skip
+    n_surv = sum(int(r["survived"]) for r in rows)
+    lines += ["", f"Surviving non-equivalent mutants: {n_surv} (diffs in `survivors.txt`). Each "
+              "module's row was measured at the commit in `mutation.csv`."]  # fmt: skip
     (OUT / "mutation.md").write_text("\n".join(lines) + "\n")
     diffs = [subprocess.run([*MUTMUT, "show", s], cwd=ROOT, capture_output=True, text=True).stdout
              for s in survivors]  # fmt: skip
-    (OUT / "survivors.txt").write_text("\n".join(diffs))
+    (OUT / "survivors.txt").write_text("\n\n".join([*survivors_kept, *diffs]))
     import matplotlib
 
     matplotlib.use("Agg")
