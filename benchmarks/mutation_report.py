@@ -85,13 +85,18 @@ def read_rows() -> list[dict]:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--no-run", action="store_true", help="report the last run only")
+    p.add_argument("--modules", nargs="+", metavar="MODULE",
+                   help="run only these modules' mutants (e.g. envs.constraints); keep the rest")  # fmt: skip
     args = p.parse_args(argv)
     if not args.no_run:
         # a clean start: mutmut keeps a module it copied unmutated (not in only_mutate then) as
         # "unmodified" after it is added, and its cached test map misses the new modules' tests
         shutil.rmtree(ROOT / "mutants", ignore_errors=True)
-        subprocess.run([*MUTMUT, "run"], cwd=ROOT, check=True)
+        names = [f"{m}.*" for m in args.modules or ()]  # mutmut matches mutant names by pattern
+        subprocess.run([*MUTMUT, "run", *names], cwd=ROOT, check=True)
     results, equivalent = read_results(), read_equivalent()
+    if args.modules:
+        results = {n: s for n, s in results.items() if module_of(n) in args.modules}
     counts: dict[str, Counter] = defaultdict(Counter)
     survivors = []
     for name, status in sorted(results.items()):

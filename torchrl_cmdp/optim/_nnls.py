@@ -26,7 +26,11 @@ def nnls(A: np.ndarray, b: np.ndarray, max_iter: int | None = None) -> np.ndarra
     if n == 0:
         return np.zeros(0)
     max_iter = 5 * n + 10 if max_iter is None else max_iter
-    tol = 10.0 * _EPS * max(m, n) * max(np.abs(A).sum(axis=0).max(), 1.0)
+    # w = Aᵀ(b − Ax) carries round-off of order eps·‖A‖·‖b‖: the tolerance scales with both (a
+    # tolerance blind to ‖b‖ let round-off re-enter a variable until max_iter on exact fits)
+    tol = (
+        10.0 * _EPS * max(m, n) * max(np.abs(A).sum(axis=0).max(), 1.0) * max(np.abs(b).max(), 1.0)
+    )
     x = np.zeros(n)
     passive = np.zeros(n, dtype=bool)
     w = A.T @ (b - A @ x)
@@ -52,7 +56,8 @@ def nnls(A: np.ndarray, b: np.ndarray, max_iter: int | None = None) -> np.ndarra
             if not passive.any():
                 s = np.zeros(n)
                 break
-        x = np.where(passive, s, 0.0)
+        if (s[passive] > 0).all():  # else max_iter stopped the inner loop: keep the feasible x
+            x = np.where(passive, s, 0.0)
         w = A.T @ (b - A @ x)
         if it > max_iter:
             break

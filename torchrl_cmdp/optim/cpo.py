@@ -421,7 +421,9 @@ def _recovery(
         violated = np.flatnonzero(c_np > 0)
         d = B_hat[violated].sum(axis=0)
         dn = float(np.linalg.norm(d))
-        if dn > 0:
+        # gradients that cancel leave round-off (~1e-17 of their norms), not a direction: a test
+        # against exact zero turned it into ν ~ 1e16 and a full-KL prediction for a zero step
+        if dn > 1e-12 * max(float(np.linalg.norm(B_hat[violated], axis=1).sum()), 1e-300):
             z_n = -d / dn
             y[1 + violated] = -rho / dn
         else:  # no first-order way to reduce the violations: stay put
