@@ -93,6 +93,8 @@ def main(argv: list[str] | None = None) -> None:
         # "unmodified" after it is added, and its cached test map misses the new modules' tests
         shutil.rmtree(ROOT / "mutants", ignore_errors=True)
         names = [f"{m}.*" for m in args.modules or ()]  # mutmut matches mutant names by pattern
+        (ROOT / "mutants").mkdir()
+        (ROOT / "mutants" / "measured_commit.txt").write_text(git_commit())
         subprocess.run([*MUTMUT, "run", *names], cwd=ROOT, check=True)
     results, equivalent = read_results(), read_equivalent()
     if args.modules:
@@ -107,7 +109,8 @@ def main(argv: list[str] | None = None) -> None:
             survivors.append(name)
     OUT.mkdir(parents=True, exist_ok=True)
     kinds = ["killed", "survived", "equivalent"]
-    commit = git_commit()
+    stamp = ROOT / "mutants" / "measured_commit.txt"  # the tree the mutants were made from
+    commit = stamp.read_text() if stamp.is_file() else git_commit()
     rows = [{"module": m, **{k: c[k] for k in kinds}, "total": sum(c.values()),
              "score": c["killed"] / max(1, c["killed"] + c["survived"]), "commit": commit}
             for m, c in sorted(counts.items())]  # fmt: skip
