@@ -81,7 +81,9 @@ def main(argv: list[str] | None = None) -> None:
         cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                *(f"--cov={pkg}" for pkg in PACKAGES), "--cov-report", f"json:{data_file}",
                *args.pytest_args]  # fmt: skip
-        subprocess.run(cmd, cwd=ROOT, check=True)
+        rc = subprocess.run(cmd, cwd=ROOT).returncode
+        if rc:  # the coverage of a red suite is still worth reading, but say so
+            print(f"coverage_report: pytest exited with {rc} (failing tests); reporting anyway")
     files = json.loads(data_file.read_text())["files"]
     totals: dict[str, list[int]] = defaultdict(lambda: [0, 0])
     unexercised: list[str] = []
