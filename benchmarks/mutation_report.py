@@ -97,6 +97,8 @@ def main(argv: list[str] | None = None) -> None:
         (ROOT / "mutants" / "measured_commit.txt").write_text(git_commit())
         subprocess.run([*MUTMUT, "run", *names], cwd=ROOT, check=True)
     results, equivalent = read_results(), read_equivalent()
+    # mutants this run did not check (another module's, with --modules) keep their last rows
+    results = {n: s for n, s in results.items() if s != "not checked"}
     if args.modules:
         results = {n: s for n, s in results.items() if module_of(n) in args.modules}
     counts: dict[str, Counter] = defaultdict(Counter)
@@ -114,13 +116,13 @@ def main(argv: list[str] | None = None) -> None:
     rows = [{"module": m, **{k: c[k] for k in kinds}, "total": sum(c.values()),
              "score": c["killed"] / max(1, c["killed"] + c["survived"]), "commit": commit}
             for m, c in sorted(counts.items())]  # fmt: skip
-    if args.modules:  # the other modules: as last measured
-        kept = [r for r in read_rows() if r["module"] not in counts]
+    kept = [r for r in read_rows() if r["module"] not in counts]  # as last measured
+    if kept:
         old_survivors = (
             (OUT / "survivors.txt").read_text() if (OUT / "survivors.txt").is_file() else ""
         )
         survivors_kept = [b for b in old_survivors.split("\n\n") if b.strip()
-                          and not any(f" {m}." in b or b.startswith(m) for m in args.modules)]  # fmt: skip
+                          and not any(f" {m}." in b or b.startswith(m) for m in counts)]  # fmt: skip
         rows = sorted(rows + kept, key=lambda r: r["module"])
     else:
         survivors_kept = []

@@ -337,6 +337,9 @@ def test_nnls_max_iter_counts_least_squares_solves():
         ([[1.0], [1.0]], [15 * EPS, 15 * EPS], [0.0]),  # ‖a‖₁ = 2 (column sums): tol = 40 eps
         ([[1.0], [1.0]], [25 * EPS, 25 * EPS], [25 * EPS]),  # w = 50 eps
         ([[1.0, 1.0]], [30 * EPS], [30 * EPS, 0.0]),  # row sums are not used: 20 eps
+        # the tolerance scales with max|b| too (w's round-off does): b = 1e4, tol = 10 eps · 1e4
+        ([[5 * EPS]], [1e4], [0.0]),  # w = 5 eps · 1e4 < tol: numerically a zero column
+        ([[20 * EPS]], [1e4], [1e4 / (20 * EPS)]),  # w = 20 eps · 1e4 > tol
     ],
 )
 def test_nnls_zero_gradient_threshold(A, b, expected):
