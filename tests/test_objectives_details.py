@@ -546,3 +546,14 @@ def test_the_actor_gets_the_inputs_the_batch_has(actor):
         td.update(pol(td.select("observation").clone()))
     out = P3OLoss(pol, CS, gamma=GAMMA)(td)
     assert float(out["kl"]) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_small_public_members_the_coverage_report_found_unrun():
+    from torchrl_cmdp.thresholds import AdaptiveThreshold
+    from torchrl_cmdp.transforms import CostTerm
+
+    assert CS.num_constraints == len(CS) == 2
+    th = AdaptiveThreshold(torch.tensor([0.1, 0.5]), alpha=0.05, enabled=False)
+    assert repr(th) == "AdaptiveThreshold(K=2, alpha=0.05, enabled=False)"
+    with pytest.raises(NotImplementedError):  # the base term has no cost of its own
+        CostTerm()(TensorDict({}, [3]))
