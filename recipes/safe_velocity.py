@@ -120,6 +120,13 @@ class SafeVelocityConfig:
     """Adam learning rate of the policy (first-order methods)."""
     clip_epsilon: float = 0.2
     """PPO clip range (first-order methods)."""
+    multiplier_optimizer: str = "adam"
+    """PPO-Lag's dual step: adam (OmniSafe's PPOLag) or sgd (the plain projected step, which
+    moves λ by lr × the per-step gap: too slow for a 0.025 per-step limit)."""
+    multiplier_lr: float = 0.035
+    """PPO-Lag's dual learning rate (OmniSafe: 0.035 with Adam)."""
+    initial_multiplier: float = 0.001
+    """PPO-Lag's λ at start (OmniSafe: 0.001)."""
     critic_lr: float = 1e-3
     """Adam learning rate of the value and cost critics."""
     critic_epochs: int = 10
@@ -168,6 +175,10 @@ class SafeVelocityConfig:
             "ppo_minibatches": (int, lambda v: 1 <= v <= batch,
                                 "must lie in [1, num_envs × steps_per_iteration]"),
             "policy_lr": (float, *pos), "clip_epsilon": (float, *pos), "critic_lr": (float, *pos),
+            "multiplier_optimizer": (str, lambda v: v in PPOLagLoss.MULTIPLIER_OPTIMIZERS,
+                                     f"must be one of {PPOLagLoss.MULTIPLIER_OPTIMIZERS}"),
+            "multiplier_lr": (float, *pos),
+            "initial_multiplier": (float, lambda v: v >= 0, "must be ≥ 0"),
             "critic_epochs": (int, *one), "critic_minibatch": (int, *one),
             "eval_episodes": (int, *one),
         })  # fmt: skip
@@ -311,7 +322,8 @@ def main(argv: list[str] | None = None) -> Path:
         gamma=cfg.gamma, lmbda=cfg.lmbda, barrier_t=cfg.barrier_t, alpha=cfg.alpha,
         max_kl=cfg.max_kl, fvp_subsample=cfg.fvp_subsample, cg_iters=cfg.cg_iters,
         lr=cfg.policy_lr, epochs=cfg.ppo_epochs, num_minibatches=cfg.ppo_minibatches,
-        clip_epsilon=cfg.clip_epsilon,
+        clip_epsilon=cfg.clip_epsilon, multiplier_lr=cfg.multiplier_lr,
+        multiplier_optimizer=cfg.multiplier_optimizer, initial_multiplier=cfg.initial_multiplier,
     )  # fmt: skip
     critic_loss = ValueAndCostCriticLoss(value, None if reward_only else cost_value)
     critics = CriticFitter(critic_loss, lr=cfg.critic_lr, epochs=cfg.critic_epochs,
@@ -371,7 +383,7 @@ def main(argv: list[str] | None = None) -> Path:
         guard.snapshot()
         info = updater.step(batch)
         if isinstance(loss, PPOLagLoss):
-            loss.update_multipliers(batch)
+            info["multiplier"] = float(loss.update_multipliers(batch).sum())
         critic_total = critics.fit(batch)
         finite = guard.check(critic_loss=critic_total)
         if not finite:

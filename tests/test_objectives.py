@@ -245,6 +245,36 @@ def test_p3o_and_pid_lagrangian_hand_values_away_from_ratio_one(actor):
     torch.testing.assert_close(lag.update_multipliers(td), torch.tensor([0.0, 0.6]))
 
 
+def test_adam_dual_step_matches_torch_adam_on_the_dual_loss(actor):
+    """Reference: torch.optim.Adam on a parameter I with loss −I·gap, clamped at 0 after each
+    step (OmniSafe's Lagrange), over gaps that change sign and drive one multiplier to the clamp."""
+    K = len(CS)
+    lag = PPOLagLoss(actor, CS, gamma=GAMMA, multiplier_lr=0.035, multiplier_optimizer="adam",
+                     initial_multiplier=[0.001, 0.05])  # fmt: skip
+    ref = torch.nn.Parameter(torch.tensor([0.001, 0.05]))
+    opt = torch.optim.Adam([ref], lr=0.035)
+    limits = torch.tensor([0.1, 0.5])
+    for i, rates in enumerate([(0.3, 0.6), (0.2, 0.4), (0.05, 0.1), (0.0, 0.1), (0.4, 0.45)] * 2):
+        cost = torch.tensor(rates).expand(16, K).double()
+        td = TensorDict({("next", "cost"): cost}, [16])
+        lam = lag.update_multipliers(td)
+        opt.zero_grad()
+        gap = torch.tensor(rates) - limits  # (1−γ)(J − d) = E[c] − D
+        (-(ref * gap).sum()).backward()
+        opt.step()
+        with torch.no_grad():
+            ref.clamp_(min=0.0)
+        torch.testing.assert_close(lam, ref.detach(), msg=f"step {i}")
+    assert float(lag.multipliers.min()) == 0.0  # the projection was exercised
+    # the moments are state: a fresh loss loading the state dict takes the identical next step
+    twin = PPOLagLoss(actor, CS, gamma=GAMMA, multiplier_lr=0.035, multiplier_optimizer="adam")
+    twin.load_state_dict(lag.state_dict())
+    td = TensorDict({("next", "cost"): torch.full((16, K), 0.3).double()}, [16])
+    torch.testing.assert_close(twin.update_multipliers(td), lag.update_multipliers(td))
+    with pytest.raises(ValueError, match=r"^PPOLagLoss: 'multiplier_optimizer' must be one of"):
+        PPOLagLoss(actor, CS, multiplier_optimizer="rmsprop")
+
+
 def test_cpo_surrogates_have_gradients(actor):
     td = _batch(actor)
     out = CPOLoss(actor, CS, gamma=GAMMA)(td)

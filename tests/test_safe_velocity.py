@@ -113,11 +113,25 @@ def test_sigterm_then_resume_equals_the_uninterrupted_run(reference_run, tmp_pat
     "flags, field",
     [(["--cost-limit", "2000"], "cost_limit"), (["--env", "Humanoid"], "env"),
      (["--backend", "brax"], "backend"), (["--init-std", "0.01"], "init_std"),
-     (["--velocity-threshold", "-1"], "velocity_threshold")],
+     (["--velocity-threshold", "-1"], "velocity_threshold"),
+     (["--multiplier-optimizer", "rmsprop"], "multiplier_optimizer"),
+     (["--initial-multiplier", "-0.1"], "initial_multiplier")],
 )  # fmt: skip
 def test_bad_flags_name_the_field(flags, field, tmp_path):
     with pytest.raises(SystemExit, match=f"SafeVelocityConfig.{field}"):
         safe_velocity.main([*flags, "--output-dir", str(tmp_path)])
+
+
+def test_ppo_lag_multiplier_rises_by_adam_steps_while_the_constraint_is_violated(tmp_path):
+    # a 0.05 m/s threshold: the random policy is over it at nearly every step, gap > 0 throughout
+    run = safe_velocity.main(["--preset", "smoke", "--algorithm", "ppo-lag", "--velocity-threshold",
+                              "0.05", "--output-dir", str(tmp_path), "--run-name", "lag"])  # fmt: skip
+    rows = _rows(run)
+    lam = [float(r["opt/multiplier"]) for r in rows]
+    assert all(float(r["cost_rate"]) > 0.025 for r in rows)
+    assert lam[0] == pytest.approx(0.001 + 0.035, abs=1e-6)  # Adam's first step: η · sign(gap)
+    steps = np.diff([0.001, *lam])
+    assert np.all(steps > 0) and np.all(steps <= 0.035 * 1.0001), steps  # Adam: |step| ≲ η
 
 
 def test_gymnasium_backend_trains_and_its_costs_match_the_batched_envs():

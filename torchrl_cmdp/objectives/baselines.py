@@ -108,11 +108,33 @@ class PPOLagLoss(_ClippedSurrogates):
     (per-step units). ``k_p = 0`` is the plain Lagrangian; ``k_p > 0`` adds the proportional term
     of PID-Lagrangian (Stooke et al., 2020) that damps the primal–dual oscillation.
 
+    ``multiplier_optimizer="adam"`` replaces the plain step on ``I_k`` by a projected Adam step on
+    the dual loss ``−I_k (E[c_k] − D_k)`` (β = 0.9, 0.999; ε = 1e-8), as OmniSafe's ``Lagrange``
+    does: Adam's step is ≈ η whatever the gap's scale, so λ rises by ≈ η per batch while the
+    constraint is violated (the plain step moves by η·gap, ≈ 7× slower on Safety-Gymnasium's
+    0.025 per-step limit, and the cost overshoots). Its moments are buffers, so they checkpoint.
+
     Keyword Args:
         multiplier_lr: η.
         multiplier_kp: k_p.
         initial_multiplier: λ_k at start (scalar or per constraint).
+        multiplier_optimizer: ``"sgd"`` (the plain projected step) or ``"adam"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_cmdp import ConstraintSet, ProbabilisticConstraint
+        >>> from torchrl_cmdp.modules import make_gaussian_actor
+        >>> cs = ConstraintSet([ProbabilisticConstraint("velocity", 0.025)])
+        >>> actor = make_gaussian_actor("observation", 4, 2, num_cells=[8])
+        >>> lag = PPOLagLoss(actor, cs, multiplier_lr=0.035, multiplier_optimizer="adam")
+        >>> over = TensorDict({("next", "cost"): torch.full((100, 1), 0.125)}, [100])
+        >>> lag.update_multipliers(over)  # first Adam step: η · sign(gap)
+        tensor([0.0350])
     """
+
+    MULTIPLIER_OPTIMIZERS = ("sgd", "adam")
+    _ADAM_BETAS, _ADAM_EPS = (0.9, 0.999), 1e-8
 
     def __init__(
         self,
@@ -122,11 +144,18 @@ class PPOLagLoss(_ClippedSurrogates):
         multiplier_lr: float = 0.05,
         multiplier_kp: float = 0.0,
         initial_multiplier: float | Sequence[float] = 0.0,
+        multiplier_optimizer: str = "sgd",
         **kwargs,
     ) -> None:
         super().__init__(actor_network, constraints, **kwargs)
         if not multiplier_lr > 0:
             raise ValueError(f"PPOLagLoss: 'multiplier_lr' must be > 0, got {multiplier_lr}.")
+        if multiplier_optimizer not in self.MULTIPLIER_OPTIMIZERS:
+            raise ValueError(
+                f"PPOLagLoss: 'multiplier_optimizer' must be one of {self.MULTIPLIER_OPTIMIZERS}, "
+                f"got {multiplier_optimizer!r}."
+            )
+        self.multiplier_optimizer = multiplier_optimizer
         if not multiplier_kp >= 0:
             raise ValueError(f"PPOLagLoss: 'multiplier_kp' must be ≥ 0, got {multiplier_kp}.")
         self.multiplier_lr, self.multiplier_kp = float(multiplier_lr), float(multiplier_kp)
@@ -135,14 +164,26 @@ class PPOLagLoss(_ClippedSurrogates):
         )
         self.register_buffer("multipliers", init)
         self.register_buffer("multiplier_integral", init.clone())
+        if multiplier_optimizer == "adam":  # only then: older checkpoints keep loading
+            self.register_buffer("multiplier_adam_m", torch.zeros_like(init))
+            self.register_buffer("multiplier_adam_v", torch.zeros_like(init))
+            self.register_buffer("multiplier_adam_steps", torch.zeros((), dtype=torch.long))
 
     @torch.no_grad()
     def update_multipliers(self, tensordict: TensorDictBase) -> Tensor:
         """One dual step from the batch's costs; returns the new λ ``[K]``."""
         gap = (1.0 - self.gamma) * (self.cost_returns(tensordict) - self.discounted_limits)
-        self.multiplier_integral.copy_(
-            (self.multiplier_integral + self.multiplier_lr * gap).clamp_min(0.0)
-        )
+        step = self.multiplier_lr * gap
+        if self.multiplier_optimizer == "adam":
+            # Adam on the dual loss −I·gap, whose gradient is −gap (bias-corrected moments).
+            (b1, b2), t = self._ADAM_BETAS, int(self.multiplier_adam_steps) + 1
+            self.multiplier_adam_m.mul_(b1).add_((1 - b1) * gap)
+            self.multiplier_adam_v.mul_(b2).add_((1 - b2) * gap.square())
+            m_hat = self.multiplier_adam_m / (1 - b1**t)
+            v_hat = self.multiplier_adam_v / (1 - b2**t)
+            step = self.multiplier_lr * m_hat / (v_hat.sqrt() + self._ADAM_EPS)
+            self.multiplier_adam_steps.fill_(t)
+        self.multiplier_integral.copy_((self.multiplier_integral + step).clamp_min(0.0))
         self.multipliers.copy_((self.multiplier_integral + self.multiplier_kp * gap).clamp_min(0.0))
         return self.multipliers.clone()
 

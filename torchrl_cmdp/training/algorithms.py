@@ -58,6 +58,9 @@ def make_policy_optimiser(
     epochs: int = 5,
     num_minibatches: int = 4,
     clip_epsilon: float = 0.2,
+    multiplier_lr: float = 0.05,
+    multiplier_optimizer: str = "sgd",
+    initial_multiplier: float = 0.0,
     policy_costs: Mapping | None = None,
     terminal_cost: str = "none",
 ):
@@ -76,6 +79,8 @@ def make_policy_optimiser(
         barrier_t, alpha: IPO's log-barrier t and adaptive-threshold margin α.
         max_kl, fvp_subsample, cg_iters: the trust-region step (TRPO, IPO-TRPO, CPO).
         lr, epochs, num_minibatches, clip_epsilon: the first-order step (PPO family).
+        multiplier_lr, multiplier_optimizer, initial_multiplier: PPO-Lagrangian's dual step
+            (:class:`PPOLagLoss`; ``"adam"`` with 0.035 and 0.001 is OmniSafe's PPOLag).
         policy_costs: ``{name: differentiable cost}`` of the set's policy constraints.
 
     Examples:
@@ -120,7 +125,9 @@ def make_policy_optimiser(
         loss = P3OLoss(actor, cs, clip_epsilon=clip_epsilon, **common)
         updater = FirstOrderUpdater(loss, **first_order)
     else:  # ppo-lag
-        loss = PPOLagLoss(actor, cs, clip_epsilon=clip_epsilon, **common)
+        loss = PPOLagLoss(actor, cs, clip_epsilon=clip_epsilon, multiplier_lr=multiplier_lr,
+                          multiplier_optimizer=multiplier_optimizer,
+                          initial_multiplier=initial_multiplier, **common)  # fmt: skip
         updater = FirstOrderUpdater(loss, **first_order)
     loss.make_value_estimator(lmbda=lmbda, terminal_cost=terminal_cost)
     return loss, updater
