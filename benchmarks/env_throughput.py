@@ -365,6 +365,8 @@ def main() -> None:
     p.add_argument(
         "--num-envs", type=int, nargs="+", default=[64, 256], help="env counts N (each config)"
     )
+    p.add_argument("--terrains", nargs="+", default=None,
+                   help='only these rough rows, e.g. "mixed" "mixed, boxes" (default: all)')  # fmt: skip
     args = p.parse_args()
     sizes = tuple(args.num_envs)
     rows = []
@@ -383,7 +385,12 @@ def main() -> None:
         + [(n, default, 1, "mixed", True, "numba", True) for n in sizes]
         + [(n, default, 1, "mixed, 10 cm", True, "numba", True) for n in sizes]
         + [(n, PYRAMIDAL, 1, "mixed, 10 cm", True, "numba", True) for n in sizes]
+        # the stepped types as box geoms (terrain_ground="boxes"), hills on the 5 / 10 cm field
+        + [(n, default, 1, "mixed, boxes", True, "numba", True) for n in sizes]
+        + [(n, default, 1, "mixed, boxes, 10 cm", True, "numba", True) for n in sizes]
     )
+    if args.terrains:  # a subset (the flat rows are always run: every ratio is to them)
+        configs = [c for c in configs if c[3] == "flat" or c[3] in args.terrains]
     # cost rows: the compiled PaperCostTransform (default) or its generic terms one by one
     for n, solver, torch_threads, terrain, dr, kernel, fused in tqdm(configs, desc="configs"):
         torch.set_num_threads(torch_threads)
@@ -394,6 +401,7 @@ def main() -> None:
             solver=SOLVERS[solver],
             terrain=terrain.split(",")[0],
             terrain_resolution=0.1 if "10 cm" in terrain else 0.05,
+            terrain_ground="boxes" if "boxes" in terrain else "hfield",
             terrain_stage=stage,
             randomization=DomainRandomization.paper() if dr else DomainRandomization(),
             task_kernel=kernel,

@@ -120,6 +120,11 @@ class LocomotionConfig:
     """Height-field node spacing (m). MuJoCo collides a geom with every triangle prism under it,
     so a foot on a 5 cm grid makes ~4 contacts where a plane makes 1; 0.1 halves the physics
     cost on rough ground (benchmarks/results/env_throughput.md) at the price of blunter edges."""
+    terrain_ground: str = "hfield"
+    """What MuJoCo collides with on generated terrain: ``"hfield"`` (every type on the height
+    field) or ``"boxes"`` (the stepped types — discrete hills, steps, inclining steps, stairs — as
+    box geoms with vertical risers, ≈ 1 contact per foot instead of ≈ 3; hills stay on the field;
+    every env then gets its own ``MjModel``: ``envs.terrain.boxes``)."""
     terrain_curriculum: str = "off"
     """``"off"``: every tile at ``terrain_stage``; ``"curriculum"``: at each reset env i's tile is
     regenerated at a stage drawn uniformly in [0, N_max] of a type drawn uniformly, and N_max rises
@@ -242,6 +247,7 @@ class LocomotionConfig:
             "terrain": choice("flat", "mixed", *TERRAINS),
             "terrain_n_stages": integer(1, 100),
             "terrain_resolution": number(0.01, 0.5, open_lo=False),
+            "terrain_ground": choice("hfield", "boxes"),
             "terrain_curriculum": choice("off", "curriculum", "uniform"),
             "curriculum_threshold": number(0, 1, open_lo=False),
             "curriculum_window": integer(1),

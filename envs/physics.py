@@ -51,13 +51,18 @@ class LocomotionPhysics:
             # the height field takes the floor's name: friction, contact sensors and the
             # privileged state treat it as the ground
             self.tiles.add_to(mj_spec, name=FLOOR_GEOM, friction=config.ground_friction)
-        contact_geoms = add_contact_sensors(mj_spec, set(spec.foot_geom_names))
+        pool = self.tiles.ground_geom_names if self.tiles is not None else []
+        contact_geoms = add_contact_sensors(mj_spec, set(spec.foot_geom_names), ground=set(pool))
         self.model = m = mj_spec.compile()
         self.floor = floor = m.geom(FLOOR_GEOM).id
+        #: every geom of the ground: the floor (plane or field) and a box pool's geoms
+        self.ground_geoms = np.array([floor, *(m.geom(n).id for n in pool)], dtype=np.int64)
+        #: does every env need its own model (box terrain rewrites the ground per env)?
+        self.per_env_models = self.tiles is not None and bool(self.tiles.box_types)
         # Contacts take the higher-priority geom's friction: the ground decides (friction is
         # "terrain friction" in the privileged state and for randomisation).
-        m.geom_priority[floor] = int(m.geom_priority.max()) + 1
-        m.geom_friction[floor, 0] = config.ground_friction
+        m.geom_priority[self.ground_geoms] = int(m.geom_priority.max()) + 1
+        m.geom_friction[self.ground_geoms, 0] = config.ground_friction
         self.nstate = mujoco.mj_stateSize(m, FULL_STATE)
         #: named addresses in the compiled model (joints, actuators, sensors)
         self.index = ModelIndex.build(m, spec, contact_geoms)

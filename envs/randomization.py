@@ -204,6 +204,7 @@ class Randomizer:
         self.acts = core.index.act_order
         self.feet = np.array([m.geom(g).id for g in core.spec.foot_geom_names])
         self.floor = core.physics.floor
+        self.ground = core.physics.ground_geoms
         self.nominal = RandomizationState(
             friction_loss=np.tile(m.dof_frictionloss[self.dofs], (N, 1)),
             damping=np.tile(m.dof_damping[self.dofs], (N, 1)),
@@ -215,7 +216,9 @@ class Randomizer:
             latency=np.zeros(N, dtype=np.int64),
         )
         self.foot_pos0 = m.geom_pos[self.feet].copy()
-        self.models = [copy.copy(m) for _ in range(N)] if cfg.model_level else None
+        # per-env models: for model-level properties, or for a ground rewritten per env (boxes)
+        per_env = cfg.model_level or core.physics.per_env_models
+        self.models = [copy.copy(m) for _ in range(N)] if per_env else None
 
     def sample(self, state: RandomizationState, idx: np.ndarray, rng: np.random.Generator) -> None:
         """Draws new values for the envs ``idx`` (episode start) and applies them."""
@@ -260,4 +263,4 @@ class Randomizer:
             m.geom_pos[self.feet] = self.foot_pos0 + state.foot_offset[i]
             m.geom_size[self.feet, 0] = state.foot_radius[i]
             m.geom_rbound[self.feet] = state.foot_radius[i]  # sphere: bounding radius = radius
-            m.geom_friction[self.floor, 0] = state.ground_friction[i]
+            m.geom_friction[self.ground, 0] = state.ground_friction[i]

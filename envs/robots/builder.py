@@ -427,12 +427,16 @@ def _free_joint_id(model: mujoco.MjModel, spec: RobotSpec) -> int:
     raise ValueError(f"source.root_body: body {spec.trunk_name!r} has no free joint")
 
 
-def add_contact_sensors(mj_spec: mujoco.MjSpec, foot_geoms: set[str]) -> list[str]:
-    """Adds a contact sensor to every collidable non-foot geom; returns their names (body contact
-    = any of them touching anything: terrain or the robot itself)."""
+def add_contact_sensors(
+    mj_spec: mujoco.MjSpec, foot_geoms: set[str], ground: set[str] = frozenset()
+) -> list[str]:
+    """Adds a contact sensor to every collidable non-foot geom of the robot (not the floor, nor
+    the ``ground`` geoms); returns their names (body contact = any of them touching anything:
+    terrain or the robot itself)."""
     out = []
     for i, g in enumerate(list(mj_spec.geoms)):
-        if g.name == FLOOR_GEOM or g.name in foot_geoms or (g.contype == 0 and g.conaffinity == 0):
+        skip = g.name == FLOOR_GEOM or g.name in foot_geoms or g.name in ground
+        if skip or (g.contype == 0 and g.conaffinity == 0):
             continue
         if not g.name:
             g.name = f"_geom{i}"

@@ -100,8 +100,9 @@ class HeightField:
 
         Args:
             xy: world ``(x, y)`` points, any leading shape.
-            interp: ``"mujoco"`` (MuJoCo's triangles, the default) or ``"bilinear"``; see the
-                module docstring.
+            interp: ``"mujoco"`` (MuJoCo's triangles, the default), ``"bilinear"`` (see the
+                module docstring) or ``"nearest"`` (the nearest node's height: the surface of
+                the map built from boxes, ``envs.terrain.boxes``).
         """
         xy = np.asarray(xy, dtype=np.float64)
         if xy.shape[-1] != 2:
@@ -109,6 +110,8 @@ class HeightField:
         nx, ny = self.shape
         u = np.clip((xy[..., 0] - self.origin[0]) / self.resolution, 0.0, nx - 1.0)
         v = np.clip((xy[..., 1] - self.origin[1]) / self.resolution, 0.0, ny - 1.0)
+        if interp == "nearest":
+            return self.heights[np.rint(u).astype(np.intp), np.rint(v).astype(np.intp)]
         i = np.minimum(np.floor(u).astype(np.intp), nx - 2)
         j = np.minimum(np.floor(v).astype(np.intp), ny - 2)
         fx = u - i
@@ -124,7 +127,7 @@ class HeightField:
             lower = h00 + fx * (h10 - h00) + fy * (h11 - h10)  # triangle (00, 10, 11): fx >= fy
             upper = h00 + fy * (h01 - h00) + fx * (h11 - h01)  # triangle (00, 01, 11): fy > fx
             return np.where(fx >= fy, lower, upper)
-        raise ValueError(f"interp must be 'bilinear' or 'mujoco', got {interp!r}")
+        raise ValueError(f"interp must be 'bilinear', 'mujoco' or 'nearest', got {interp!r}")
 
     __call__ = height
 

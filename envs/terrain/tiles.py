@@ -11,6 +11,12 @@ query (privileged scans, foot clearance, base height). In MuJoCo the tiles are e
   N² tiles of memory (28 GB at N = 512). Env ``k``'s world point ``xy`` is then point
   ``xy + offset[k]`` of the big query field.
 
+With ``terrain_ground="boxes"`` the stepped types are box geoms instead
+(:mod:`envs.terrain.boxes`): every model holds the tile-sized field and a pool of boxes, a tile
+of a stepped type goes into the pool (the field's collision off), a hills tile into the field
+(the pool parked); this needs per-env models, made even without randomisation. The query field
+keeps every tile's node map; a box tile's heights are its nearest node's.
+
 Without a curriculum every tile is generated at the config's stage. With one, every reset of env
 ``k`` reports its finished episode's traversability to the :class:`TerrainCurriculum`, draws a
 new (type, stage) and rewrites tile ``k`` in place (``write_tile``; MuJoCo's collision reads
@@ -23,11 +29,15 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from envs.terrain.boxes import BoxPool, tile_boxes
 from envs.terrain.curriculum import TerrainCurriculum
 from envs.terrain.generators import TERRAINS, generate, grid_shape
 from envs.terrain.heightfield import HeightField, add_hfield, tile_maps, write_tile
 
-__all__ = ["TerrainTiles"]
+__all__ = ["STEPPED", "TerrainTiles"]
+
+#: the piecewise-flat types, which ``terrain_ground="boxes"`` builds from box geoms
+STEPPED = ("discrete_hills", "steps", "inclining_steps", "stairs")
 
 
 class TerrainTiles:
@@ -38,9 +48,13 @@ class TerrainTiles:
     def __init__(self, config) -> None:
         self.cfg, N = config, config.num_envs
         self.resolution = float(config.terrain_resolution)
-        self.per_env = config.randomization.model_level
         self.types = sorted(TERRAINS) if config.terrain == "mixed" else [config.terrain]
         self.shape = grid_shape((self.SIZE, self.SIZE), self.resolution)
+        #: the types this env builds from boxes (``terrain_ground="boxes"``)
+        self.box_types = (
+            {t for t in self.types if t in STEPPED} if config.terrain_ground == "boxes" else set()
+        )
+        self.per_env = config.randomization.model_level or bool(self.box_types)
         self.tile_type = np.arange(N) % len(self.types)
         self.tile_stage = np.full(N, config.terrain_stage, dtype=np.int64)
         self.tile_episode = np.zeros(N, dtype=np.int64)
@@ -67,6 +81,20 @@ class TerrainTiles:
                 for t in self.types for s in range(3)
             ]  # fmt: skip
             lo, hi = min(float(m.min()) for m in probe), max(float(m.max()) for m in probe)
+        #: which tiles are in the box pool now; ``box_fallbacks``: tiles that needed more boxes
+        #: than the pool holds and went to the field instead
+        self.boxed = np.zeros(N, dtype=bool)
+        self.box_fallbacks = 0
+        self.pool: BoxPool | None = None
+        if self.box_types:
+            sized = maps if self.curriculum is None else probe
+            kinds = ([self.types[t] for t in self.tile_type] if self.curriculum is None
+                     else [t for t in self.types for _ in range(3)])  # fmt: skip
+            need = max((len(tile_boxes(m, self.resolution, (0.0, 0.0)))
+                        for m, t in zip(sized, kinds) if t in self.box_types), default=1)  # fmt: skip
+            # random draws vary the count by a few % (discrete hills): room for 20 % more
+            self.pool = BoxPool(int(1.2 * need) + 8, (np.asarray(self.shape) - 1) * self.resolution)
+            self._pool_ids: np.ndarray | None = None
         # the asset's fixed height range (tiles rewritten later must fit), with 25 % room
         pad = 0.25 * max(hi - lo, 0.1)
         self.z_range = (lo - pad, hi + pad)
@@ -100,13 +128,24 @@ class TerrainTiles:
         add_scene_visuals(spec)  # lights, sky and the ground's checker (built with the robot)
         add_hfield(spec, asset, name=name, friction=friction, z_range=self.z_range,
                    rgba=(0.85, 0.88, 0.92, 1.0), material=GROUND_MATERIAL)  # fmt: skip
+        if self.pool is not None:
+            self.pool.add_to(spec, friction=friction, material=GROUND_MATERIAL)
+
+    @property
+    def ground_geom_names(self) -> list[str]:
+        """The box pool's geoms (the field's geom is the one ``add_to`` was given)."""
+        return list(self.pool.names) if self.pool is not None else []
 
     def height(self, xy: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Heights at world ``xy [n, ..., 2]`` of the envs ``rows`` (all N when ``None``)."""
         off = self.offsets if rows is None else self.offsets[rows]
         if self.per_env:
             xy = xy + off.reshape(off.shape[0], *([1] * (xy.ndim - 2)), 2)
-        return self.field.height(xy)
+        out = self.field.height(xy)
+        boxed = self.boxed if rows is None else self.boxed[rows]
+        if boxed.any():
+            out[boxed] = self.field.height(xy[boxed], interp="nearest")
+        return out
 
     def sync(self, model: mujoco.MjModel, models, idx, ground_geom: int) -> None:
         """Copies tiles ``idx`` of the query field into the model(s) MuJoCo collides with."""
@@ -115,9 +154,28 @@ class TerrainTiles:
             h = self.field.heights[self._tile_slice(int(k))]
             if models is not None and self.per_env:
                 write_tile(models[k], hid, h, 0, 0, self.z_range)
+                if self.pool is not None:
+                    self._sync_boxes(models[k], int(k), h, ground_geom)
             else:
                 target = model if models is None else models[k]
                 write_tile(target, hid, h, int(k) % self.cols, int(k) // self.cols, self.z_range)
+
+    def _sync_boxes(self, m: mujoco.MjModel, k: int, h: np.ndarray, ground_geom: int) -> None:
+        """Tile ``k`` into the pool (the field sunk 10 m and its collision off) or, for hills,
+        the field back in place and the pool parked."""
+        if self._pool_ids is None:
+            self._pool_ids = self.pool.geom_ids(m)
+            self._field_z = float(m.geom_pos[ground_geom, 2])
+        boxes = np.zeros((0, 6))
+        if self.types[self.tile_type[k]] in self.box_types:
+            boxes = tile_boxes(h, self.resolution, -(np.asarray(h.shape) - 1) * self.resolution / 2)
+            if len(boxes) > self.pool.size:
+                self.box_fallbacks += 1
+                boxes = np.zeros((0, 6))
+        self.boxed[k] = on = len(boxes) > 0
+        m.geom_contype[ground_geom] = m.geom_conaffinity[ground_geom] = 0 if on else 1
+        m.geom_pos[ground_geom, 2] = self._field_z - (10.0 if on else 0.0)  # out of sight and rays
+        self.pool.write(m, self._pool_ids, boxes)  # refits the world's BVH (the field moved too)
 
     def regenerate(self, model, models, idx, ground_geom: int) -> None:
         """Rebuilds tiles ``idx`` from their (type, stage, episode), in the field and the model(s)."""
