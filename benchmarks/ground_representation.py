@@ -8,7 +8,8 @@ stage-9 tile of every terrain type as
   floor of what body proxies can reach — it no longer sees body–ground contact at all;
 * ``hfield 10 cm`` the smooth type (hills) on a 10 cm grid (half the nodes per axis);
 * ``boxes``        the stepped types built from box geoms (``envs.terrain.boxes``, what
-  ``terrain_ground="boxes"`` does; risers vertical, where the 5 cm field ramps over one cell);
+  ``terrain_ground="boxes"`` does: the boxes within the window the env keeps around the robot;
+  risers vertical, where the 5 cm field ramps over one cell);
 
 beside the flat plane. Protocol as ``benchmarks/env_throughput.py``'s physics breakdown: Go1
 spawned at the tile's centre in its home pose, PD targets = nominal + N(0, 0.3²) action noise
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import mujoco
@@ -31,18 +33,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import save_plot, subplots, write_csv, write_markdown  # noqa: E402
 
 from envs import LocomotionConfig, get_robot  # noqa: E402
+from envs.physics import foot_reach  # noqa: E402
 from envs.robots import FLOOR_GEOM, build_mjcf, home_qpos  # noqa: E402
 from envs.terrain.boxes import tile_boxes  # noqa: E402
 from envs.terrain.generators import TERRAINS, generate, grid_shape  # noqa: E402
 from envs.terrain.heightfield import HeightField, add_hfield  # noqa: E402
-from envs.terrain.tiles import STEPPED  # noqa: E402
+from envs.terrain.tiles import STEPPED, TerrainTiles  # noqa: E402
 
 TILE = 8.0  # m, as envs.terrain.tiles.TerrainTiles.SIZE
 
 
-def add_boxes(spec: mujoco.MjSpec, h: np.ndarray, res: float, friction: float) -> int:
-    """The map as boxes (``envs.terrain.boxes.tile_boxes``, compiled in); returns their count."""
+def add_boxes(
+    spec: mujoco.MjSpec, h: np.ndarray, res: float, friction: float, window: float
+) -> int:
+    """The map as boxes (``envs.terrain.boxes.tile_boxes``, compiled in), those within
+    ``window`` m (per axis) of the tile's centre as the env keeps around its robot; returns
+    their count."""
     boxes = tile_boxes(h, res, -(np.asarray(h.shape) - 1) * res / 2)
+    lo, hi = boxes[:, :2] - boxes[:, 3:5], boxes[:, :2] + boxes[:, 3:5]
+    boxes = boxes[((hi >= -window) & (lo <= window)).all(1)]
     for k, b in enumerate(boxes):
         spec.worldbody.add_geom(name=FLOOR_GEOM if k == 0 else f"ground_box{k}",
                                 type=mujoco.mjtGeom.mjGEOM_BOX, pos=b[:3], size=b[3:],
@@ -64,7 +73,9 @@ def build(ground: str, terrain: str, seed: int, cfg: LocomotionConfig):
         add_hfield(spec, field, name=FLOOR_GEOM, friction=cfg.ground_friction,
                    z_range=(float(h.min()) - pad, float(h.max()) + pad))  # fmt: skip
     elif ground == "boxes":
-        boxes = add_boxes(spec, h, res, cfg.ground_friction)
+        # the env's window for this robot (envs.terrain.tiles.TerrainTiles.window_half)
+        window = TerrainTiles.RECENTRE + foot_reach(robot, replace(cfg, terrain_ground="boxes"))
+        boxes = add_boxes(spec, h, res, cfg.ground_friction, window + TerrainTiles.STRIDE)
     if ground == "hfield, feet":  # ground in collision group 2 only; the feet join it
         feet = set(robot.foot_geom_names)
         for g in spec.geoms:

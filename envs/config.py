@@ -293,6 +293,11 @@ class LocomotionConfig:
                 "LocomotionConfig.terrain_curriculum: needs a generated terrain (terrain='mixed' "
                 "or a type)"
             )
+        if self.terrain_ground == "boxes" and self.terrain in ("flat", "hills"):
+            raise ValueError(
+                "LocomotionConfig.terrain_ground: 'boxes' builds the stepped types; it needs "
+                f"terrain='mixed' or one of them, got terrain={self.terrain!r}"
+            )
         if isinstance(self.randomization, dict):  # from a JSON config
             try:
                 self.randomization = DomainRandomization(**self.randomization)

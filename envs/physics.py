@@ -21,9 +21,23 @@ from envs.model_index import ModelIndex
 from envs.robots import FLOOR_GEOM, RobotSpec, add_contact_sensors, build_mjcf, home_qpos
 from envs.terrain.tiles import TerrainTiles
 
-__all__ = ["FULL_STATE", "LocomotionPhysics"]
+__all__ = ["FULL_STATE", "LocomotionPhysics", "foot_reach"]
 
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def foot_reach(spec: RobotSpec, config: LocomotionConfig) -> float:
+    """The farthest foot from the base at the home pose (m, horizontal), from the robot alone;
+    only box terrain needs it (its window of boxes around each robot)."""
+    if config.terrain_ground != "boxes":
+        return 0.0
+    m = build_mjcf(spec, timestep=config.sim_dt, floor=True, **config.solver).compile()
+    d = mujoco.MjData(m)
+    d.qpos[:] = home_qpos(m)
+    mujoco.mj_kinematics(m, d)
+    base = d.qpos[:2]
+    feet = [d.geom_xpos[m.geom(g).id, :2] for g in spec.foot_geom_names]
+    return float(max(np.linalg.norm(f - base) for f in feet))
 
 
 class LocomotionPhysics:
@@ -43,7 +57,11 @@ class LocomotionPhysics:
         N = config.num_envs
         self.N, self.cfg = N, config
         #: every env's terrain tile (``None`` on the flat plane)
-        self.tiles = TerrainTiles(config) if config.terrain != "flat" else None
+        self.tiles = (
+            TerrainTiles(config, foot_reach=foot_reach(spec, config))
+            if config.terrain != "flat"
+            else None
+        )
         mj_spec = build_mjcf(
             spec, timestep=config.sim_dt, floor=self.tiles is None, **config.solver
         )
@@ -98,6 +116,8 @@ class LocomotionPhysics:
         ``ctrl`` [N, decimation, nu]: the states and sensor readings after each substep (views of
         buffers reused every step). The arrays are built to ``rollout``'s layout here, so its
         per-call checks are skipped."""
+        if self.per_env_models:  # box terrain: each model's window of boxes follows its robot
+            self.tiles.follow(self.env_models, state[:, 1:3])
         return self.rollout.rollout(
             self.models,
             self.datas,
@@ -117,6 +137,8 @@ class LocomotionPhysics:
         velocity/force sensors read 0.
         """
         d = self.datas[0]
+        if self.per_env_models:
+            self.tiles.follow(self.env_models, states[:, 1:3], idx)
         out = np.zeros((idx.size, self.model.nsensordata))
         for k, i in enumerate(idx):
             m = self.models[i]

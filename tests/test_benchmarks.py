@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CASES = {
     "update_time": ["--quick", "--batch", "512", "--threads", "1"],
     "env_throughput": ["--steps", "3", "--rounds", "1", "--threads", "1", "--num-envs", "16"],
+    "ground_representation": ["--seeds", "1", "--steps", "20"],
     "cost_critic": ["--iters", "2", "--frames", "12800", "--tail", "50", "--threads", "1"],
     "iteration_profile": [
         "--iterations",

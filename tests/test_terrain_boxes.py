@@ -132,7 +132,8 @@ def test_env_heights_are_mujoco_rays_on_boxes_and_on_the_field():
         m = core.physics.models[k]
         d = mujoco.MjData(m)
         mujoco.mj_forward(m, d)  # the robot at the model's default pose: rays far from it
-        xy = rng.uniform(-3.9, 3.9, (60, 2))
+        w = core.tiles.window_half - 0.05  # boxes exist in the window around the robot (at spawn)
+        xy = core.tiles.window[k] + rng.uniform(-w, w, (60, 2))
         xy = xy[np.linalg.norm(xy, axis=1) > 0.8]
         ours = core.terrain_height(xy[None], np.array([k]))[0]
         for p, z in zip(xy, ours):
@@ -141,6 +142,35 @@ def test_env_heights_are_mujoco_rays_on_boxes_and_on_the_field():
             assert int(geomid[0]) in ground, (types[k], p)
             assert 5.0 - dist == pytest.approx(z, abs=1e-5), (types[k], p)
         assert ours.std() > 0.01 or types[k] == "inclining_steps"
+
+
+def test_the_box_window_follows_the_robot_across_the_tile():
+    core = LocomotionCore(LocomotionConfig(num_envs=2, terrain="steps", terrain_stage=9,
+                                           terrain_ground="boxes", init_noise=0.0))  # fmt: skip
+    core.reset()
+    assert np.abs(core.tiles.window).max() == 0.0  # at the spawn point
+    pool = core.tiles.pool
+    used = [int(core.physics.models[k].geom_contype[core.tiles._pool_ids].sum()) for k in (0, 1)]
+    assert 0 < max(used) <= pool.size and core.tiles.box_fallbacks == 0
+    # env 0's robot carried 2.6 m along x and 1.1 m along −y (farther than the window's reach)
+    core.state[0, 1:3] = [2.6, -1.1]
+    core.state[0, 3] += 0.15
+    core.step(np.zeros((2, core.nj)))
+    np.testing.assert_allclose(core.tiles.window[0], [2.6, -1.1], atol=0.05)
+    assert np.abs(core.tiles.window[1]).max() < core.tiles.RECENTRE  # env 1 stayed
+    m = core.physics.models[0]
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    ground, geomid = set(core.physics.ground_geoms.tolist()), np.array([-1], dtype=np.int32)
+    w = core.tiles.window_half - 0.05
+    xy = core.tiles.window[0] + np.random.default_rng(1).uniform(-w, w, (40, 2))
+    ours = core.terrain_height(xy[None], np.array([0]))[0]
+    for p, z in zip(xy, ours):
+        dist = mujoco.mj_ray(m, d, np.array([p[0], p[1], 5.0]), np.array([0.0, 0.0, -1.0]),
+                             None, 1, -1, geomid)  # fmt: skip
+        assert int(geomid[0]) in ground, p  # the model's robot is at its origin, far away
+        assert 5.0 - dist == pytest.approx(z, abs=1e-5), p
+    assert ours.std() > 0.01
 
 
 @pytest.mark.parametrize("pose", ["on_back", "on_side", "kneel", "stand"])
@@ -176,6 +206,12 @@ def test_body_contact_on_boxes_equals_the_field_on_scripted_falls_and_kneels(pos
     expected = {"on_back": {"trunk"}, "on_side": {"FR_thigh", "RR_thigh"}}.get(pose, set())
     assert {k for k, v in resting.items() if v} == expected
     assert a.any() == (pose != "stand")
+
+
+@pytest.mark.parametrize("terrain", ["flat", "hills"])
+def test_boxes_without_a_stepped_type_name_the_field(terrain):
+    with pytest.raises(ValueError, match=r"^LocomotionConfig.terrain_ground: 'boxes' builds the"):
+        LocomotionConfig(terrain=terrain, terrain_ground="boxes").validate()
 
 
 def test_randomised_friction_and_priority_reach_every_box():

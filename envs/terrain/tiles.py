@@ -44,8 +44,17 @@ class TerrainTiles:
     """The tiles of N envs (see the module docstring); ``config`` is a ``LocomotionConfig``."""
 
     SIZE = 8.0
+    #: the box window follows the robot once it is this far (m, per axis) from its centre
+    RECENTRE = 0.5
+    #: room (m) between the farthest foot at the home pose and the window's edge, on top of
+    #: RECENTRE: a stride's reach beyond the home pose
+    STRIDE = 0.35
 
-    def __init__(self, config) -> None:
+    def __init__(self, config, *, foot_reach: float = 0.4) -> None:
+        """``foot_reach``: the robot's farthest foot from its base at the home pose (m,
+        horizontal); it sizes the window of boxes each model holds (``terrain_ground="boxes"``:
+        a model's cost per step grows with its geoms, ≈ 40 ns per box, so the pool holds the
+        boxes within ``window_half = RECENTRE + foot_reach + STRIDE`` of the robot, per axis)."""
         self.cfg, N = config, config.num_envs
         self.resolution = float(config.terrain_resolution)
         self.types = sorted(TERRAINS) if config.terrain == "mixed" else [config.terrain]
@@ -86,15 +95,20 @@ class TerrainTiles:
         self.boxed = np.zeros(N, dtype=bool)
         self.box_fallbacks = 0
         self.pool: BoxPool | None = None
+        self.window_half = self.RECENTRE + float(foot_reach) + self.STRIDE
         if self.box_types:
             sized = maps if self.curriculum is None else probe
             kinds = ([self.types[t] for t in self.tile_type] if self.curriculum is None
                      else [t for t in self.types for _ in range(3)])  # fmt: skip
-            need = max((len(tile_boxes(m, self.resolution, (0.0, 0.0)))
+            extent = (np.asarray(self.shape) - 1) * self.resolution
+            need = max((self._most_in_a_window(tile_boxes(m, self.resolution, -extent / 2))
                         for m, t in zip(sized, kinds) if t in self.box_types), default=1)  # fmt: skip
-            # random draws vary the count by a few % (discrete hills): room for 20 % more
-            self.pool = BoxPool(int(1.2 * need) + 8, (np.asarray(self.shape) - 1) * self.resolution)
+            # random draws vary the count (discrete hills): room for 30 % more
+            self.pool = BoxPool(int(1.3 * need) + 16, np.full(2, 2 * self.window_half))
             self._pool_ids: np.ndarray | None = None
+            #: every box of each env's tile (model frame), and the centre of its window
+            self._boxes: list[np.ndarray] = [np.zeros((0, 6)) for _ in range(N)]
+            self.window = np.zeros((N, 2))
         # the asset's fixed height range (tiles rewritten later must fit), with 25 % room
         pad = 0.25 * max(hi - lo, 0.1)
         self.z_range = (lo - pad, hi + pad)
@@ -160,22 +174,50 @@ class TerrainTiles:
                 target = model if models is None else models[k]
                 write_tile(target, hid, h, int(k) % self.cols, int(k) // self.cols, self.z_range)
 
+    def _most_in_a_window(self, boxes: np.ndarray) -> int:
+        """The most boxes any window position on the tile's inner 7 m × 7 m holds."""
+        c = np.stack(np.meshgrid(*[np.arange(-3.5, 3.51, 0.25)] * 2, indexing="ij"), -1)
+        return max(int(self._in_window(boxes, p).sum()) for p in c.reshape(-1, 2))
+
+    def _in_window(self, boxes: np.ndarray, centre: np.ndarray) -> np.ndarray:
+        lo, hi = boxes[:, :2] - boxes[:, 3:5], boxes[:, :2] + boxes[:, 3:5]
+        w = self.window_half
+        return ((hi >= centre - w) & (lo <= centre + w)).all(1)
+
     def _sync_boxes(self, m: mujoco.MjModel, k: int, h: np.ndarray, ground_geom: int) -> None:
         """Tile ``k`` into the pool (the field sunk 10 m and its collision off) or, for hills,
         the field back in place and the pool parked."""
         if self._pool_ids is None:
             self._pool_ids = self.pool.geom_ids(m)
             self._field_z = float(m.geom_pos[ground_geom, 2])
-        boxes = np.zeros((0, 6))
-        if self.types[self.tile_type[k]] in self.box_types:
-            boxes = tile_boxes(h, self.resolution, -(np.asarray(h.shape) - 1) * self.resolution / 2)
-            if len(boxes) > self.pool.size:
-                self.box_fallbacks += 1
-                boxes = np.zeros((0, 6))
-        self.boxed[k] = on = len(boxes) > 0
-        m.geom_contype[ground_geom] = m.geom_conaffinity[ground_geom] = 0 if on else 1
-        m.geom_pos[ground_geom, 2] = self._field_z - (10.0 if on else 0.0)  # out of sight and rays
-        self.pool.write(m, self._pool_ids, boxes)  # refits the world's BVH (the field moved too)
+        boxed = self.types[self.tile_type[k]] in self.box_types
+        origin = -(np.asarray(h.shape) - 1) * self.resolution / 2
+        self._boxes[k] = tile_boxes(h, self.resolution, origin) if boxed else np.zeros((0, 6))
+        self.boxed[k] = boxed
+        m.geom_contype[ground_geom] = m.geom_conaffinity[ground_geom] = 0 if boxed else 1
+        m.geom_pos[ground_geom, 2] = self._field_z - (10.0 if boxed else 0.0)  # out of sight
+        self._write_window(m, k, np.zeros(2))  # refits the world's BVH (the field moved too)
+
+    def _write_window(self, m: mujoco.MjModel, k: int, centre: np.ndarray) -> None:
+        boxes = self._boxes[k]
+        boxes = boxes[self._in_window(boxes, centre)]  # keeps the Z-order
+        if len(boxes) > self.pool.size:  # keep the nearest (never seen in the probes)
+            self.box_fallbacks += 1
+            d = np.abs(boxes[:, :2] - centre).max(1) - boxes[:, 3:5].min(1)
+            boxes = boxes[np.sort(np.argsort(d, kind="stable")[: self.pool.size])]
+        self.pool.write(m, self._pool_ids, boxes)
+        self.window[k] = centre
+
+    def follow(self, models, xy: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Moves the box window of every boxed env (of ``rows``; all when ``None``) whose robot
+        (base ``xy`` [n, 2], model frame) is more than ``RECENTRE`` from its window's centre."""
+        if self.pool is None or models is None:
+            return
+        rows = np.arange(len(self.boxed)) if rows is None else np.asarray(rows)
+        far = self.boxed[rows] & (np.abs(xy - self.window[rows]) > self.RECENTRE).any(1)
+        for i in np.flatnonzero(far):
+            k = int(rows[i])
+            self._write_window(models[k], k, np.array(xy[i], dtype=np.float64))
 
     def regenerate(self, model, models, idx, ground_geom: int) -> None:
         """Rebuilds tiles ``idx`` from their (type, stage, episode), in the field and the model(s)."""
