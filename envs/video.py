@@ -22,6 +22,7 @@ is missing, and nothing fails.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -184,12 +185,16 @@ def _rollout_frames(policy, config, *, seconds: float, seed: int, width: int, he
                 costs = td["next", "cost"].reshape(n, -1).numpy()
                 for i in range(n):
                     m, d = models[i], data[i]
-                    mujoco.mj_setState(m, d, core.state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
-                    mujoco.mj_forward(m, d)
-                    pos, yaw = d.qpos[:3].copy(), _yaw(d.qpos[3:7])
-                    rigs[i].follow(pos, yaw)
-                    r = renderers[id(m)]
-                    r.update_scene(d, rigs[i].cam)
+                    # box terrain: the whole tile shown on the field (the boxes hold a window)
+                    view = (core.tiles.field_view(m, i, core.physics.floor)
+                            if core.tiles is not None else contextlib.nullcontext())  # fmt: skip
+                    with view:
+                        mujoco.mj_setState(m, d, core.state[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+                        mujoco.mj_forward(m, d)
+                        pos, yaw = d.qpos[:3].copy(), _yaw(d.qpos[3:7])
+                        rigs[i].follow(pos, yaw)
+                        r = renderers[id(m)]
+                        r.update_scene(d, rigs[i].cam)
                     command = core.command[i]
                     _add_velocity_arrows(r.scene, pos, yaw, command, measured[i])
                     frames[i].append(_caption(r.render(), titles[i % len(titles)], command,

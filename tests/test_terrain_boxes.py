@@ -231,3 +231,18 @@ def test_randomised_friction_and_priority_reach_every_box():
         robot = np.setdiff1d(np.arange(m.ngeom), ground)
         assert m.geom_priority[ground].min() > m.geom_priority[robot].max()
     assert len(set(core.randomization.ground_friction.tolist())) == 3
+
+
+def test_the_field_view_shows_the_tile_for_rendering_and_restores_the_model():
+    core = LocomotionCore(LocomotionConfig(num_envs=2, terrain="stairs", terrain_stage=9,
+                                           terrain_ground="boxes"))  # fmt: skip
+    core.reset()
+    m, floor, ids = core.physics.models[0], core.physics.floor, core.tiles._pool_ids
+    before = (m.geom_pos.copy(), m.geom_rgba.copy(), m.bvh_aabb.copy())
+    with core.tiles.field_view(m, 0, floor):
+        assert m.geom_pos[floor, 2] == core.tiles._field_z and (m.geom_rgba[ids, 3] == 0).all()
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)  # what the renderer draws: the stairs on the field, in place
+        assert d.geom_xpos[floor, 2] == pytest.approx(core.tiles._field_z)
+    for a, b in zip(before, (m.geom_pos, m.geom_rgba, m.bvh_aabb)):
+        np.testing.assert_array_equal(a, b)

@@ -26,6 +26,8 @@ checkpoints keep three integers per env.
 
 from __future__ import annotations
 
+import contextlib
+
 import mujoco
 import numpy as np
 
@@ -207,6 +209,23 @@ class TerrainTiles:
             boxes = boxes[np.sort(np.argsort(d, kind="stable")[: self.pool.size])]
         self.pool.write(m, self._pool_ids, boxes)
         self.window[k] = centre
+
+    @contextlib.contextmanager
+    def field_view(self, m: mujoco.MjModel, k: int, ground_geom: int):
+        """While open, env ``k``'s model ``m`` shows its tile on the field (in place, boxes
+        hidden), for rendering: the boxes hold only the window around the robot. Nothing may
+        step ``m`` meanwhile."""
+        if self.pool is None or not self.boxed[k]:
+            yield
+            return
+        ids, alpha = self._pool_ids, m.geom_rgba[self._pool_ids, 3].copy()
+        m.geom_pos[ground_geom, 2] = self._field_z
+        m.geom_rgba[ids, 3] = 0.0
+        try:
+            yield
+        finally:
+            m.geom_pos[ground_geom, 2] = self._field_z - 10.0
+            m.geom_rgba[ids, 3] = alpha
 
     def follow(self, models, xy: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Moves the box window of every boxed env (of ``rows``; all when ``None``) whose robot
