@@ -12,10 +12,12 @@ query (privileged scans, foot clearance, base height). In MuJoCo the tiles are e
   ``xy + offset[k]`` of the big query field.
 
 With ``terrain_ground="boxes"`` the stepped types are box geoms instead
-(:mod:`envs.terrain.boxes`): every model holds the tile-sized field and a pool of boxes, a tile
-of a stepped type goes into the pool (the field's collision off), a hills tile into the field
-(the pool parked); this needs per-env models, made even without randomisation. The query field
-keeps every tile's node map; a box tile's heights are its nearest node's.
+(:mod:`envs.terrain.boxes`): every model holds the tile-sized field and a pool of boxes; a tile
+of a stepped type goes into the pool (the field sunk out of the way, its collision off) — the
+boxes within a window around the robot, rewritten as the robot moves (:meth:`follow`) — and a
+hills tile into the field (the pool parked). This needs per-env models, made even without
+randomisation. The query field keeps every tile's node map; a box tile's heights are its nearest
+node's.
 
 Without a curriculum every tile is generated at the config's stage. With one, every reset of env
 ``k`` reports its finished episode's traversability to the :class:`TerrainCurriculum`, draws a
@@ -92,16 +94,23 @@ class TerrainTiles:
                 for t in self.types for s in range(3)
             ]  # fmt: skip
             lo, hi = min(float(m.min()) for m in probe), max(float(m.max()) for m in probe)
-        #: which tiles are in the box pool now; ``box_fallbacks``: tiles that needed more boxes
-        #: than the pool holds and went to the field instead
+        #: which tiles are in the box pool now; ``box_fallbacks``: windows that held more boxes
+        #: than the pool (the nearest were kept; the pool is sized from probes with 30 % room)
         self.boxed = np.zeros(N, dtype=bool)
         self.box_fallbacks = 0
         self.pool: BoxPool | None = None
         self.window_half = self.RECENTRE + float(foot_reach) + self.STRIDE
         if self.box_types:
-            sized = maps if self.curriculum is None else probe
-            kinds = ([self.types[t] for t in self.tile_type] if self.curriculum is None
-                     else [t for t in self.types for _ in range(3)])  # fmt: skip
+            if self.curriculum is None:  # three tiles of each type (all at one stage)
+                first = [
+                    k for k in range(N) if list(self.tile_type[:k]).count(self.tile_type[k]) < 3
+                ]
+                sized, kinds = (
+                    [maps[k] for k in first],
+                    [self.types[self.tile_type[k]] for k in first],
+                )
+            else:
+                sized, kinds = probe, [t for t in self.types for _ in range(3)]
             extent = (np.asarray(self.shape) - 1) * self.resolution
             need = max((self._most_in_a_window(tile_boxes(m, self.resolution, -extent / 2))
                         for m, t in zip(sized, kinds) if t in self.box_types), default=1)  # fmt: skip
