@@ -366,7 +366,9 @@ def main() -> None:
         "--num-envs", type=int, nargs="+", default=[64, 256], help="env counts N (each config)"
     )
     p.add_argument("--terrains", nargs="+", default=None,
-                   help='only these rough rows, e.g. "mixed" "mixed, boxes" (default: all)')  # fmt: skip
+                   help='only these rough rows and the flat reference rows, e.g. "mixed" '
+                        '"mixed, boxes" (default: every row); no MuJoCo-timer breakdown')  # fmt: skip
+    p.add_argument("--name", default="env_throughput", help="result files' name")
     args = p.parse_args()
     sizes = tuple(args.num_envs)
     rows = []
@@ -389,8 +391,9 @@ def main() -> None:
         + [(n, default, 1, "mixed, boxes", True, "numba", True) for n in sizes]
         + [(n, default, 1, "mixed, boxes, 10 cm", True, "numba", True) for n in sizes]
     )
-    if args.terrains:  # a subset (the flat rows are always run: every ratio is to them)
-        configs = [c for c in configs if c[3] == "flat" or c[3] in args.terrains]
+    if args.terrains:  # a subset, beside the flat rows every ratio refers to (with / without DR)
+        configs = [c for c in configs if c[3] in args.terrains
+                   or (c[3] == "flat" and c[1] == default and c[2] == 1 and c[5] == "numba" and c[6])]  # fmt: skip
     # cost rows: the compiled PaperCostTransform (default) or its generic terms one by one
     for n, solver, torch_threads, terrain, dr, kernel, fused in tqdm(configs, desc="configs"):
         torch.set_num_threads(torch_threads)
@@ -427,7 +430,7 @@ def main() -> None:
         r["env_vs_flat_same_N"] = r["env_steps_per_s"] / flat[(r["N"], r["solver"])]
         # the simulator alone on this model vs the flat env: no env code can beat this ratio
         r["raw_vs_flat_env"] = r["raw_rollout_steps_per_s"] / flat[(r["N"], r["solver"])]
-    write_csv(rows, "env_throughput")
+    write_csv(rows, args.name)
     fig, ax = subplots(figsize=(8, 4))
     labels = [
         f"{r['terrain'].split(',')[0]}{'+DR' if r['randomization'] != 'off' else ''}, "
@@ -444,7 +447,7 @@ def main() -> None:
     ax.set_title("Go1-class, decimation 4 (50 Hz policy)")
     ax.tick_params(axis="x", labelsize=7)
     ax.legend()
-    save_plot(fig, "env_throughput")
+    save_plot(fig, args.name)
     notes = "\n".join(
         f"- N = {r['N']}, torch threads {r['torch_threads']}, task {r['task_kernel']}, "
         f"costs {r['costs']}: "
@@ -476,13 +479,15 @@ def main() -> None:
         ["N", "torch_threads", "task_kernel", "costs", "physics_ms", "task_ms", "to_tensordict_ms",
          "cost_transform_ms", "torchrl_rest_ms"],
     )  # fmt: skip
-    phys = physics_breakdown()
-    write_csv(phys, "env_physics_breakdown")
-    notes += (
-        "\n\nMuJoCo's own timers (µs per `mj_step`, one thread, 8 envs × 800 physics steps, nominal pose + "
-        "N(0, 0.3²) actions; `env_physics_breakdown.csv`):\n\n" + markdown_table(phys)
-    )
-    write_markdown(rows, "env_throughput", "Legged env throughput vs raw MuJoCo", notes)
+    if not args.terrains:
+        phys = physics_breakdown()
+        write_csv(phys, "env_physics_breakdown")
+        notes += (
+            "\n\nMuJoCo's own timers (µs per `mj_step`, one thread, 8 envs × 800 physics steps, "
+            "nominal pose + N(0, 0.3²) actions; `env_physics_breakdown.csv`):\n\n"
+            + markdown_table(phys)
+        )
+    write_markdown(rows, args.name, "Legged env throughput vs raw MuJoCo", notes)
     print(notes)
 
 
