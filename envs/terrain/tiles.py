@@ -94,9 +94,9 @@ class TerrainTiles:
                 for t in self.types for s in range(3)
             ]  # fmt: skip
             lo, hi = min(float(m.min()) for m in probe), max(float(m.max()) for m in probe)
-        #: which tiles are in the box pool now; ``box_fallbacks``: windows that held more boxes
-        #: than the pool (the nearest were kept; the pool is sized from probes with 30 % room)
-        self.boxed = np.zeros(N, dtype=bool)
+        self._is_box_type = np.array([t in self.box_types for t in self.types])
+        #: windows that held more boxes than the pool (the nearest were kept; the pool is sized
+        #: from probes with 30 % room)
         self.box_fallbacks = 0
         self.pool: BoxPool | None = None
         self.window_half = self.RECENTRE + float(foot_reach) + self.STRIDE
@@ -157,6 +157,11 @@ class TerrainTiles:
             self.pool.add_to(spec, friction=friction, material=GROUND_MATERIAL)
 
     @property
+    def boxed(self) -> np.ndarray:
+        """Which envs' tiles are boxes ``[N]`` (their type is one of ``box_types``)."""
+        return self._is_box_type[self.tile_type]
+
+    @property
     def ground_geom_names(self) -> list[str]:
         """The box pool's geoms (the field's geom is the one ``add_to`` was given)."""
         return list(self.pool.names) if self.pool is not None else []
@@ -201,10 +206,9 @@ class TerrainTiles:
         if self._pool_ids is None:
             self._pool_ids = self.pool.geom_ids(m)
             self._field_z = float(m.geom_pos[ground_geom, 2])
-        boxed = self.types[self.tile_type[k]] in self.box_types
+        boxed = bool(self.boxed[k])
         origin = -(np.asarray(h.shape) - 1) * self.resolution / 2
         self._boxes[k] = tile_boxes(h, self.resolution, origin) if boxed else np.zeros((0, 6))
-        self.boxed[k] = boxed
         m.geom_contype[ground_geom] = m.geom_conaffinity[ground_geom] = 0 if boxed else 1
         m.geom_pos[ground_geom, 2] = self._field_z - (10.0 if boxed else 0.0)  # out of sight
         self._write_window(m, k, np.zeros(2))  # refits the world's BVH (the field moved too)
