@@ -246,3 +246,27 @@ def test_the_field_view_shows_the_tile_for_rendering_and_restores_the_model():
         assert d.geom_xpos[floor, 2] == pytest.approx(core.tiles._field_z)
     for a, b in zip(before, (m.geom_pos, m.geom_rgba, m.bvh_aabb)):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("curriculum", ["off", "curriculum"])
+def test_a_restored_box_terrain_env_continues_bit_for_bit(curriculum):
+    cfg = LocomotionConfig(num_envs=3, terrain="mixed", terrain_stage=6, terrain_ground="boxes",
+                           terrain_curriculum=curriculum, seed=3)  # fmt: skip
+    a = LocomotionCore(cfg)
+    a.reset()
+    a.state[:, 1:3] += [[1.3, 0.0], [0.0, -0.9], [0.7, 0.7]]  # every window must move
+    a.state[:, 3] += 0.2
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        a.step(rng.normal(0.0, 0.5, (3, a.nj)))
+    assert (np.abs(a.tiles.window).max(1) > 0.3).sum() >= 2
+    saved = a.state_dict()
+    b = LocomotionCore(cfg)
+    b.load_state_dict(saved)
+    np.testing.assert_array_equal(b.tiles.window, a.tiles.window)
+    for _ in range(20):
+        act = rng.normal(0.0, 0.5, (3, a.nj))
+        oa, ob = a.step(act), b.step(act)
+        np.testing.assert_array_equal(ob["privileged"], oa["privileged"])
+        np.testing.assert_array_equal(ob["reward"], oa["reward"])
+    np.testing.assert_array_equal(b.state, a.state)

@@ -278,6 +278,9 @@ class TerrainTiles:
             "tile_stage": self.tile_stage.copy(),
             "tile_episode": self.tile_episode.copy(),
             "curriculum": self.curriculum.state_dict() if self.curriculum is not None else None,
+            # where each box window is: which boxes a model holds (and in which slots) decides
+            # the contact order, so a resumed run must hold the same ones to continue bit for bit
+            "window": self.window.copy() if self.pool is not None else None,
         }
 
     def load_state_dict(self, state: dict, model, models, ground_geom: int) -> None:
@@ -286,3 +289,6 @@ class TerrainTiles:
         if self.curriculum is not None:
             self.curriculum.load_state_dict(state["curriculum"])
             self.regenerate(model, models, np.arange(len(self.tile_type)), ground_geom)
+        if self.pool is not None and state.get("window") is not None and models is not None:
+            for k, centre in enumerate(np.asarray(state["window"], dtype=np.float64)):
+                self._write_window(models[k], k, centre)
