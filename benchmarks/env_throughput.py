@@ -392,8 +392,11 @@ def main() -> None:
         + [(n, default, 1, "mixed, boxes, 10 cm", True, "numba", True) for n in sizes]
     )
     if args.terrains:  # a subset, beside the flat rows every ratio refers to (with / without DR)
-        configs = [c for c in configs if c[3] in args.terrains
-                   or (c[3] == "flat" and c[1] == default and c[2] == 1 and c[5] == "numba" and c[6])]  # fmt: skip
+        rough = [c for c in configs if c[3] in args.terrains]
+        solvers = {default} | {c[1] for c in rough}
+        flat = [c for c in configs
+                if c[3] == "flat" and c[1] in solvers and c[2] == 1 and c[5] == "numba" and c[6]]  # fmt: skip
+        configs = flat + rough
     # cost rows: the compiled PaperCostTransform (default) or its generic terms one by one
     for n, solver, torch_threads, terrain, dr, kernel, fused in tqdm(configs, desc="configs"):
         torch.set_num_threads(torch_threads)
