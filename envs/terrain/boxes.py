@@ -150,7 +150,7 @@ class BoxPool:
         rgba: colour of a written box (parked ones are transparent).
     """
 
-    def __init__(self, size: int, extent, rgba=(0.85, 0.88, 0.92, 1.0)) -> None:
+    def __init__(self, size: int, extent, rgba=(0.5, 0.5, 0.5, 1.0)) -> None:
         if size < 1:
             raise ValueError(f"BoxPool: 'size' must be ≥ 1, got {size}")
         self.size, self.rgba = int(size), np.asarray(rgba, dtype=np.float64)

@@ -42,6 +42,7 @@ __all__ = ["STEPPED", "TerrainTiles"]
 
 #: the piecewise-flat types, which ``terrain_ground="boxes"`` builds from box geoms
 STEPPED = ("discrete_hills", "steps", "inclining_steps", "stairs")
+_GROUND_RGBA = (0.85, 0.88, 0.92, 1.0)  # the field's and the boxes' colour (times the checker)
 
 
 class TerrainTiles:
@@ -115,7 +116,8 @@ class TerrainTiles:
             need = max((self._most_in_a_window(tile_boxes(m, self.resolution, -extent / 2))
                         for m, t in zip(sized, kinds) if t in self.box_types), default=1)  # fmt: skip
             # random draws vary the count (discrete hills): room for 30 % more
-            self.pool = BoxPool(int(1.3 * need) + 16, np.full(2, 2 * self.window_half))
+            self.pool = BoxPool(int(1.3 * need) + 16, np.full(2, 2 * self.window_half),
+                                rgba=_GROUND_RGBA)  # fmt: skip
             self._pool_ids: np.ndarray | None = None
             #: every box of each env's tile (model frame), and the centre of its window
             self._boxes: list[np.ndarray] = [np.zeros((0, 6)) for _ in range(N)]
@@ -152,7 +154,7 @@ class TerrainTiles:
 
         add_scene_visuals(spec)  # lights, sky and the ground's checker (built with the robot)
         add_hfield(spec, asset, name=name, friction=friction, z_range=self.z_range,
-                   rgba=(0.85, 0.88, 0.92, 1.0), material=GROUND_MATERIAL)  # fmt: skip
+                   rgba=_GROUND_RGBA, material=GROUND_MATERIAL)  # fmt: skip
         if self.pool is not None:
             self.pool.add_to(spec, friction=friction, material=GROUND_MATERIAL)
 
