@@ -123,10 +123,12 @@ def refit_body_bvh(model: mujoco.MjModel, body: int = 0) -> None:
     leaf = geom >= 0
     lo, hi = np.empty((n, 3)), np.empty((n, 3))
     g = geom[leaf]
-    R = np.zeros((g.size, 9))
-    for k, q in enumerate(model.geom_quat[g]):
-        mujoco.mju_quat2Mat(R[k], q)
-    R = R.reshape(-1, 3, 3)
+    w, x, y, z = model.geom_quat[g].T  # unit quaternions → rotation matrices, all leaves at once
+    R = np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], -1).reshape(-1, 3, 3)  # fmt: skip
     centre = model.geom_pos[g] + np.einsum("kij,kj->ki", R, model.geom_aabb[g, :3])
     half = np.einsum("kij,kj->ki", np.abs(R), model.geom_aabb[g, 3:])
     lo[leaf], hi[leaf] = centre - half, centre + half

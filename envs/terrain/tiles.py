@@ -173,10 +173,13 @@ class TerrainTiles:
         off = self.offsets if rows is None else self.offsets[rows]
         if self.per_env:
             xy = xy + off.reshape(off.shape[0], *([1] * (xy.ndim - 2)), 2)
-        out = self.field.height(xy)
         boxed = self.boxed if rows is None else self.boxed[rows]
-        if boxed.any():
-            out[boxed] = self.field.height(xy[boxed], interp="nearest")
+        if not boxed.any():
+            return self.field.height(xy)
+        # each row queried once, by its own surface (hot path: feet, base and scans every step)
+        out = np.empty(xy.shape[:-1])
+        out[boxed] = self.field.height(xy[boxed], interp="nearest")
+        out[~boxed] = self.field.height(xy[~boxed])
         return out
 
     def sync(self, model: mujoco.MjModel, models, idx, ground_geom: int) -> None:
