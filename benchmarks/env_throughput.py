@@ -53,6 +53,7 @@ from torchrl.envs import TransformedEnv  # noqa: E402
 
 from envs import LeggedLocomotion, LocomotionConfig, paper_cost_transform  # noqa: E402
 from envs.randomization import DomainRandomization  # noqa: E402
+from envs.terrain import sphere_contact  # noqa: E402
 
 PYRAMIDAL = "pyramidal, MuJoCo defaults"
 SOLVERS = {
@@ -390,6 +391,10 @@ def main() -> None:
         # the stepped types as box geoms (terrain_ground="boxes"), hills on the 5 / 10 cm field
         + [(n, default, 1, "mixed, boxes", True, "numba", True) for n in sizes]
         + [(n, default, 1, "mixed, boxes, 10 cm", True, "numba", True) for n in sizes]
+        # "closest": one foot contact per touching face of the field (hfield_contacts="closest",
+        # envs.terrain.sphere_contact), the default; rows without it use MuJoCo's own contacts
+        + [(n, default, 1, "mixed, closest", True, "numba", True) for n in sizes]
+        + [(n, default, 1, "mixed, boxes, closest", True, "numba", True) for n in sizes]
     )
     if args.terrains:  # a subset, beside the flat rows every ratio refers to (with / without DR)
         rough = [c for c in configs if c[3] in args.terrains]
@@ -408,10 +413,12 @@ def main() -> None:
             terrain=terrain.split(",")[0],
             terrain_resolution=0.1 if "10 cm" in terrain else 0.05,
             terrain_ground="boxes" if "boxes" in terrain else "hfield",
+            hfield_contacts="closest" if "closest" in terrain else "mujoco",
             terrain_stage=stage,
             randomization=DomainRandomization.paper() if dr else DomainRandomization(),
             task_kernel=kernel,
         )
+        sphere_contact.uninstall()  # process-wide: each row's env sets the mode it asks for
         res = time_env_and_replay(cfg, args.steps, args.rounds, args.action_std, fused)
         label = "flat" if terrain == "flat" else f"{terrain}, stage 9"
         rows.append(

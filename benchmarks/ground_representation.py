@@ -4,6 +4,9 @@ The terrain issue's first question (measure each option before one becomes the d
 stage-9 tile of every terrain type as
 
 * ``hfield``       today's 5 cm height field, every robot geom colliding with it;
+* ``hfield, closest`` the same field with one foot contact per touching face, edge or vertex at
+  the exact closest points (``envs.terrain.sphere_contact``, ``hfield_contacts="closest"``, the
+  env's default) instead of MuJoCo's one per prism;
 * ``hfield, feet`` the same field colliding with the feet only (MuJoCo Playground's Go1): the
   floor of what body proxies can reach — it no longer sees body–ground contact at all;
 * ``hfield 10 cm`` the smooth type (hills) on a 10 cm grid (half the nodes per axis);
@@ -35,12 +38,15 @@ from _common import save_plot, subplots, write_csv, write_markdown  # noqa: E402
 from envs import LocomotionConfig, get_robot  # noqa: E402
 from envs.physics import foot_reach  # noqa: E402
 from envs.robots import FLOOR_GEOM, build_mjcf, home_qpos  # noqa: E402
+from envs.terrain import sphere_contact  # noqa: E402
 from envs.terrain.boxes import tile_boxes  # noqa: E402
 from envs.terrain.generators import TERRAINS, generate, grid_shape  # noqa: E402
 from envs.terrain.heightfield import HeightField, add_hfield  # noqa: E402
 from envs.terrain.tiles import STEPPED, TerrainTiles  # noqa: E402
 
 TILE = 8.0  # m, as envs.terrain.tiles.TerrainTiles.SIZE
+GROUNDS = ["plane", "hfield", "hfield, closest", "hfield, feet", "boxes", "hfield 10 cm",
+           "hfield 10 cm, closest"]  # fmt: skip
 
 
 def add_boxes(
@@ -63,7 +69,7 @@ def build(ground: str, terrain: str, seed: int, cfg: LocomotionConfig):
     """``(model, ground height at the spawn point, ground geom ids, boxes)`` of one scene."""
     robot = get_robot(cfg.robot)
     spec = build_mjcf(robot, timestep=cfg.sim_dt, floor=ground == "plane", **cfg.solver)
-    res = 0.10 if ground == "hfield 10 cm" else cfg.terrain_resolution
+    res = 0.10 if ground.startswith("hfield 10 cm") else cfg.terrain_resolution
     h = generate(terrain, 9, shape=grid_shape((TILE, TILE), res), resolution=res,
                  rng=np.random.default_rng(seed)) if ground != "plane" else None  # fmt: skip
     boxes = 0
@@ -91,6 +97,7 @@ def build(ground: str, terrain: str, seed: int, cfg: LocomotionConfig):
 
 def measure(ground: str, terrain: str, seeds: int, steps: int) -> dict:
     cfg = LocomotionConfig().validate()
+    (sphere_contact.install if "closest" in ground else sphere_contact.uninstall)()
     con_feet, con_body, t_step, t_coll, t_con, boxes = [], [], [], [], [], []
     for seed in range(seeds):
         m, z0, ground_ids, nbox, feet = build(ground, terrain, seed, cfg)
@@ -138,8 +145,9 @@ def main() -> None:
     args = p.parse_args()
     cases = [("flat", "plane")]
     for terrain in sorted(TERRAINS):
-        cases += [(terrain, "hfield"), (terrain, "hfield, feet")]
-        cases.append((terrain, "boxes") if terrain in STEPPED else (terrain, "hfield 10 cm"))
+        cases += [(terrain, "hfield"), (terrain, "hfield, closest"), (terrain, "hfield, feet")]
+        cases += [(terrain, "boxes")] if terrain in STEPPED else [
+            (terrain, "hfield 10 cm"), (terrain, "hfield 10 cm, closest")]  # fmt: skip
     rows = []
     for terrain, ground in cases:
         r = measure(ground, terrain, args.seeds, args.steps)
@@ -157,15 +165,18 @@ def main() -> None:
         "µs / this µs: the raw physics rate relative to the flat plane (the issue's goal for the "
         "raw rollout: ≥ 0.7). `hfield, feet` sees no body–ground contact (a lower bound for "
         "body proxies, not a usable ground); `boxes` have vertical risers where the field ramps "
-        "over one 5 cm cell."
+        "over one 5 cm cell; `closest` rows collide the feet with the same field by "
+        "envs.terrain.sphere_contact (one contact per touching face, edge or vertex)."
     )
     write_markdown(rows, "ground_representation", "Rough ground per representation: contacts and "
                    "mj_step time", notes=notes)  # fmt: skip
     fig, ax = subplots(figsize=(9, 4))
     labels = [f"{r['terrain']}\n{r['ground']}" for r in rows]
-    ax.bar(range(len(rows)), [r["flat_rate_ratio"] for r in rows],
-           color=[f"C{['plane', 'hfield', 'hfield, feet', 'boxes', 'hfield 10 cm'].index(r['ground'])}"
-                  for r in rows])  # fmt: skip
+    ax.bar(
+        range(len(rows)),
+        [r["flat_rate_ratio"] for r in rows],
+        color=[f"C{GROUNDS.index(r['ground'])}" for r in rows],
+    )
     ax.axhline(0.7, color="k", ls="--", lw=1)
     ax.set_xticks(range(len(rows)), labels, rotation=90, fontsize=7)
     ax.set_ylabel("raw physics rate / flat plane")

@@ -125,6 +125,12 @@ class LocomotionConfig:
     field) or ``"boxes"`` (the stepped types — discrete hills, steps, inclining steps, stairs — as
     box geoms with vertical risers, ≈ 1 contact per foot instead of ≈ 3; hills stay on the field;
     every env then gets its own ``MjModel``: ``envs.terrain.boxes``)."""
+    hfield_contacts: str = "closest"
+    """Sphere (foot) contacts with the height field: ``"closest"`` — one per touching face, edge
+    or vertex of the surface, at the exact closest points (``envs.terrain.sphere_contact``; on
+    hills 4.9 contacts per step instead of 13 and half the ``mj_step`` time) — or ``"mujoco"``,
+    MuJoCo's one per prism within the margin. Process-wide (MuJoCo's collision table): envs of one
+    process must agree."""
     terrain_curriculum: str = "off"
     """``"off"``: every tile at ``terrain_stage``; ``"curriculum"``: at each reset env i's tile is
     regenerated at a stage drawn uniformly in [0, N_max] of a type drawn uniformly, and N_max rises
@@ -248,6 +254,7 @@ class LocomotionConfig:
             "terrain_n_stages": integer(1, 100),
             "terrain_resolution": number(0.01, 0.5, open_lo=False),
             "terrain_ground": choice("hfield", "boxes"),
+            "hfield_contacts": choice("closest", "mujoco"),
             "terrain_curriculum": choice("off", "curriculum", "uniform"),
             "curriculum_threshold": number(0, 1, open_lo=False),
             "curriculum_window": integer(1),

@@ -66,6 +66,9 @@ class LocomotionPhysics:
             spec, timestep=config.sim_dt, floor=self.tiles is None, **config.solver
         )
         if self.tiles is not None:
+            from envs.terrain import sphere_contact  # numba-compiled: only where there is a field
+
+            sphere_contact.use(config.hfield_contacts)
             # the height field takes the floor's name: friction, contact sensors and the
             # privileged state treat it as the ground
             self.tiles.add_to(mj_spec, name=FLOOR_GEOM, friction=config.ground_friction)

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from envs import LocomotionConfig, LocomotionCore
+from envs.terrain import sphere_contact
 from envs.terrain.boxes import BoxPool, box_cover, refit_body_bvh, tile_boxes
 from envs.terrain.generators import generate, grid_shape
 from envs.terrain.tiles import STEPPED
@@ -174,16 +175,21 @@ def test_the_box_window_follows_the_robot_across_the_tile():
 
 
 @pytest.mark.parametrize("pose", ["on_back", "on_side", "kneel", "stand"])
-def test_body_contact_on_boxes_equals_the_field_on_scripted_falls_and_kneels(pose):
+@pytest.mark.parametrize("new", ["boxes", "closest"])
+def test_body_contact_on_the_new_grounds_equals_the_field_on_scripted_falls_and_kneels(pose, new):
     """On the stairs' 1 m landing (flat under the robot either way) the same start and PD
-    targets give the same body-contact flags on the field and on the boxes: step by step once
-    the robot has settled (the last 0.5 s); while it falls or kneels, onsets may differ by a step
-    or two (the field's several contacts per foot settle it 0.5 mm higher): ≤ 1 % of the flags,
-    all in the first 0.5 s, and the same bodies touch."""
+    targets give the same body-contact flags on MuJoCo's field (one foot contact per prism) as
+    on the boxes, or on the field with one contact per touching face (``hfield_contacts=
+    "closest"``): step by step once the robot has settled (the last 0.5 s); while it falls or
+    kneels, onsets may differ by a step or two (the field's several contacts per foot settle it
+    0.5 mm higher): ≤ 1 % of the flags, all in the first 0.5 s, and the same bodies touch."""
     flags = {}
-    for ground in ("hfield", "boxes"):
-        core = LocomotionCore(LocomotionConfig(num_envs=1, terrain="stairs", terrain_stage=9,
-                                               terrain_ground=ground, init_noise=0.0))  # fmt: skip
+    for ground in ("hfield", new):
+        sphere_contact.uninstall()  # the table is process-wide: each run sets its own mode
+        core = LocomotionCore(LocomotionConfig(
+            num_envs=1, terrain="stairs", terrain_stage=9, init_noise=0.0,
+            terrain_ground="boxes" if ground == "boxes" else "hfield",
+            hfield_contacts="closest" if ground == "closest" else "mujoco"))  # fmt: skip
         core.reset()
         q0, target = core.q_nominal.copy(), core.q_nominal.copy()
         if pose in ("on_back", "on_side"):  # dropped from 10 cm higher, rolled 180° or 90°
@@ -197,7 +203,8 @@ def test_body_contact_on_boxes_equals_the_field_on_scripted_falls_and_kneels(pos
             out = core.step(((target - q0) / core.cfg.action_scale)[None])
             seq.append(out["signals"]["body_contact"][0].copy())
         flags[ground] = np.array(seq, dtype=bool)
-    a, b = flags["hfield"], flags["boxes"]
+    sphere_contact.uninstall()
+    a, b = flags["hfield"], flags[new]
     settle = int(round(0.5 / core.cfg.policy_dt))
     np.testing.assert_array_equal(b[-settle:], a[-settle:])
     assert (a != b).mean() <= 0.01 and not (a != b)[settle:].any()
