@@ -118,8 +118,10 @@ class LocomotionConfig:
     """Number of stages each terrain parameter range is split into."""
     terrain_resolution: float = 0.05
     """Height-field node spacing (m). MuJoCo collides a geom with every triangle prism under it,
-    so a foot on a 5 cm grid makes ~4 contacts where a plane makes 1; 0.1 halves the physics
-    cost on rough ground (benchmarks/results/env_throughput.md) at the price of blunter edges."""
+    so with ``hfield_contacts="mujoco"`` a foot on a 5 cm grid makes ~4 contacts where a plane
+    makes 1, and 0.1 halves the physics cost on rough ground (benchmarks/results/
+    env_throughput.md) at the price of blunter edges; the default ``"closest"`` contacts make the
+    5 cm grid the cheaper one (benchmarks/results/ground_representation.md)."""
     terrain_ground: str = "hfield"
     """What MuJoCo collides with on generated terrain: ``"hfield"`` (every type on the height
     field) or ``"boxes"`` (the stepped types — discrete hills, steps, inclining steps, stairs — as
