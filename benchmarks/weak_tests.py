@@ -61,6 +61,42 @@ CASES = [
         "tests/test_evaluation.py::test_torque_reward_equals_mujocos_own_actuator_forces",
         "torque term (and torque_sq) from the unclipped PD demand, not the torque the robot gets",
     ),
+    # the height field's closest-point contacts (numba, so mutmut cannot reach them)
+    (
+        "envs/terrain/sphere_contact.py",
+        "if _dot(g, g) > eps * eps or j < k:",
+        "if False:",
+        "tests/test_sphere_contact.py::test_on_a_planar_patch_the_one_contact_is_the_planes",
+        "sphere contacts: every edge and vertex point reported, local minimum or not",
+    ),
+    (
+        "envs/terrain/sphere_contact.py",
+        "b = (x0 + dx, y0, data[r * ncol + cc + 1] * sz)",
+        "b = (x0, y0 + dy, data[(r + 1) * ncol + cc] * sz)",
+        "tests/test_sphere_contact.py::test_the_nearest_contact_is_mujocos_nearest_on_rough_ground",
+        "sphere contacts: one triangle of each cell replaced by the other (wrong triangulation)",
+    ),
+    (
+        "envs/terrain/sphere_contact.py",
+        "out[k, 1 + i] = q[i] + gap[i] * inv * (0.5 * dist)",
+        "out[k, 1 + i] = q[i]",
+        "tests/test_sphere_contact.py::test_on_a_planar_patch_the_one_contact_is_the_planes",
+        "sphere contacts: contact point on the surface, not midway between the surfaces",
+    ),
+    (
+        "envs/terrain/sphere_contact.py",
+        "p = (R[0] * x + R[3] * y + R[6] * z, R[1] * x + R[4] * y + R[7] * z,",
+        "p = (R[0] * x + R[1] * y + R[2] * z, R[3] * x + R[4] * y + R[5] * z,",
+        "tests/test_sphere_contact.py::test_on_a_planar_patch_the_one_contact_is_the_planes",
+        "sphere contacts: the sphere taken into the field's frame by R instead of Rᵀ",
+    ),
+    (
+        "envs/terrain/sphere_contact.py",
+        "if p[2] <= under:",
+        "if p[2] <= under - 1.0:",
+        "tests/test_sphere_contact.py::test_deep_penetration_and_the_field_edge_are_mujocos",
+        "sphere contacts: a centre below the surface answered by the closest-point search",
+    ),
 ]
 rows = []
 for path, old, new, test, what in CASES:
