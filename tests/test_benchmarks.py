@@ -17,6 +17,16 @@ CASES = {
     "update_time": ["--quick", "--batch", "512", "--threads", "1"],
     "env_throughput": ["--steps", "3", "--rounds", "1", "--threads", "1", "--num-envs", "16"],
     "ground_representation": ["--seeds", "1", "--steps", "20"],
+    "terrain_ceiling": [
+        "--runs",
+        "benchmarks/results/teacher_default/v7_seed2",
+        "--num-envs",
+        "4",
+        "--seconds",
+        "0.5",
+        "--stages",
+        "1",
+    ],
     "cost_critic": ["--iters", "2", "--frames", "12800", "--tail", "50", "--threads", "1"],
     "iteration_profile": [
         "--iterations",
