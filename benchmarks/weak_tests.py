@@ -97,6 +97,13 @@ CASES = [
         "tests/test_sphere_contact.py::test_deep_penetration_and_the_field_edge_are_mujocos",
         "sphere contacts: a centre below the surface answered by the closest-point search",
     ),
+    (
+        "envs/terrain/sphere_contact.py",
+        "bottom = c[2] - half[2]",
+        "bottom = c[2]",
+        "tests/test_sphere_contact.py::test_other_geoms_get_exactly_mujocos_contacts_and_skip_its_search_above_the_ground",
+        "height-field guard: a geom's centre taken for its lowest point (contacts dropped)",
+    ),
 ]
 rows = []
 for path, old, new, test, what in CASES:

@@ -224,3 +224,44 @@ def test_envs_of_one_process_must_agree_on_the_mode():
     sc.uninstall()
     sc.use("mujoco")
     assert not sc.installed()
+
+
+@pytest.mark.parametrize("kind", ["capsule", "box", "cylinder", "ellipsoid"])
+def test_other_geoms_get_exactly_mujocos_contacts_and_skip_its_search_above_the_ground(kind):
+    """The guard in front of MuJoCo's (height field, convex geom) function returns MuJoCo's
+    contacts unchanged wherever there are any, and no contact only where MuJoCo finds none —
+    over random poses from touching to well above a rough, turned field. (In a step, MuJoCo
+    then orders a step's contacts differently — same set, so only the solver's rounding moves.)"""
+    rng = np.random.default_rng(3)
+    spec = mujoco.MjSpec()
+    data = rng.random((N, N)).astype(np.float32)
+    spec.add_hfield(
+        name="h", nrow=N, ncol=N, size=[1.0, 1.0, 0.08, 0.1], userdata=data.ravel().tolist()
+    )
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="h", pos=[0.1, 0, 0.05],
+                            quat=Rotation.from_euler("xyz", (0.1, -0.05, 0.4)).as_quat(scalar_first=True))  # fmt: skip
+    body = spec.worldbody.add_body(name="b")
+    body.add_freejoint()
+    size = {"capsule": [0.03, 0.1, 0], "box": [0.1, 0.05, 0.03], "cylinder": [0.04, 0.06, 0],
+            "ellipsoid": [0.08, 0.05, 0.03]}[kind]  # fmt: skip
+    body.add_geom(
+        type=getattr(mujoco.mjtGeom, f"mjGEOM_{kind.upper()}"), size=size, pos=[0.02, -0.01, 0.0]
+    )
+    m = spec.compile()
+    t = int(m.geom_type[1])
+    guard, theirs = sc._PROTO(sc._GUARDS[t].address), sc._PROTO(sc._MUJOCO_GUARDED[t])
+    skipped = touching = 0
+    for _ in range(400):
+        d = mujoco.MjData(m)
+        d.qpos[:3] = [*rng.uniform(-0.7, 0.7, 2), rng.uniform(0.0, 0.35)]
+        d.qpos[3:7] = Rotation.random(random_state=rng).as_quat(scalar_first=True)
+        mujoco.mj_kinematics(m, d)
+        margin = rng.choice([0.0, 0.01])
+        ours, ref = np.zeros((50, 10)), np.zeros((50, 10))
+        n = guard(m._address, d._address, ours.ctypes.data, 0, 1, margin)
+        n_ref = theirs(m._address, d._address, ref.ctypes.data, 0, 1, margin)
+        assert n == n_ref
+        np.testing.assert_array_equal(ours[:n], ref[:n])
+        touching += n_ref > 0
+        skipped += n_ref == 0
+    assert touching > 40 and skipped > 40  # poses on both sides of the guard's test

@@ -15,6 +15,12 @@ field's triangulated top surface (MuJoCo's two triangles per cell, the diagonal 
   touches both sides: two contacts, as it should), and
 * when no face is touched, the single nearest edge or vertex (a ridge or a peak: one contact).
 
+The other convex geoms (capsules, boxes, cylinders, ellipsoids, meshes) keep MuJoCo's own
+function, behind an exact guard: where a geom's bounding box, turned into the field's frame, is
+more than the margin above the highest node of the cells under it, no prism can be within the
+margin, and the guard answers "no contact" without MuJoCo's prism-by-prism search (a leg segment
+above hills costs that search every step; the contacts are MuJoCo's, tested equal).
+
 Distances, normals and contact points are those of the exact geometry, so a sphere on a
 height field with a planar patch gets the very contact a plane would give it (tested). Where the
 sphere's centre is below the surface or outside the field, MuJoCo's own function answers.
@@ -90,7 +96,8 @@ def _offsets() -> dict[str, int]:
     )
     d = mujoco.MjData(m)
     out = {n: _field_offset(m._address, getattr(m, n)) for n in (
-        "geom_dataid", "geom_size", "hfield_size", "hfield_nrow", "hfield_ncol", "hfield_adr",
+        "geom_dataid", "geom_size", "geom_aabb", "hfield_size", "hfield_nrow", "hfield_ncol",
+        "hfield_adr",
         "hfield_data")}  # fmt: skip
     out.update({n: _field_offset(d._address, getattr(d, n)) for n in ("geom_xpos", "geom_xmat")})
     return out
@@ -105,6 +112,7 @@ _M_HSIZE, _M_NROW, _M_NCOL = (
 )
 _M_ADR, _M_HDATA = _OFF["hfield_adr"] // 8, _OFF["hfield_data"] // 8
 _D_XPOS, _D_XMAT = _OFF["geom_xpos"] // 8, _OFF["geom_xmat"] // 8
+_M_AABB = _OFF["geom_aabb"] // 8
 
 
 def _pointer_to(dtype):
@@ -299,6 +307,77 @@ def _sphere_hfield_cfunc(m, d, con, g1, g2, margin):
     return n
 
 
+@numba.njit(cache=True)
+def _above_the_field(hsize, nrow, ncol, data, R, xpos, xmat, aabb, g1, g2, margin):
+    """Whether geom g2 is entirely more than ``margin`` above the highest node of the cells under
+    it: then no prism is within the margin, and MuJoCo's search would return no contact."""
+    sx, sy, sz = hsize[0], hsize[1], hsize[2]
+    # the geom's bounding box (its local AABB, oriented) in the field's frame
+    Rg = xmat[9 * g2 : 9 * g2 + 9]
+    a = aabb[6 * g2 : 6 * g2 + 6]
+    # world offset of the box centre from the field: x_g + R_g c_local - x_field
+    wx = xpos[3 * g2] - xpos[3 * g1] + Rg[0] * a[0] + Rg[1] * a[1] + Rg[2] * a[2]
+    wy = xpos[3 * g2 + 1] - xpos[3 * g1 + 1] + Rg[3] * a[0] + Rg[4] * a[1] + Rg[5] * a[2]
+    wz = xpos[3 * g2 + 2] - xpos[3 * g1 + 2] + Rg[6] * a[0] + Rg[7] * a[1] + Rg[8] * a[2]
+    c = (R[0] * wx + R[3] * wy + R[6] * wz, R[1] * wx + R[4] * wy + R[7] * wz,
+         R[2] * wx + R[5] * wy + R[8] * wz)  # fmt: skip
+    hx = hy = hz = 0.0
+    for j in range(3):  # |R_hᵀ R_g| h_local
+        hx += abs(R[0] * Rg[j] + R[3] * Rg[3 + j] + R[6] * Rg[6 + j]) * a[3 + j]
+        hy += abs(R[1] * Rg[j] + R[4] * Rg[3 + j] + R[7] * Rg[6 + j]) * a[3 + j]
+        hz += abs(R[2] * Rg[j] + R[5] * Rg[3 + j] + R[8] * Rg[6 + j]) * a[3 + j]
+    half = (hx, hy, hz)
+    bottom = c[2] - half[2]
+    if bottom - max(margin, 0.0) > sz:
+        return True  # above the field's top
+    dx, dy = 2.0 * sx / (ncol - 1), 2.0 * sy / (nrow - 1)
+    c0 = max(int(np.floor((c[0] - half[0] + sx) / dx)), 0)
+    c1 = min(int(np.floor((c[0] + half[0] + sx) / dx)) + 1, ncol - 1)
+    r0 = max(int(np.floor((c[1] - half[1] + sy) / dy)), 0)
+    r1 = min(int(np.floor((c[1] + half[1] + sy) / dy)) + 1, nrow - 1)
+    if c0 > c1 or r0 > r1:
+        return False  # off the field: MuJoCo decides
+    if (c1 - c0 + 1) * (r1 - r0 + 1) > 4096:
+        return False  # a geom large against the grid: not worth the scan
+    top = 0.0
+    for r in range(r0, r1 + 1):
+        for cc in range(c0, c1 + 1):
+            top = max(top, data[r * ncol + cc] * sz)
+    return bottom - max(margin, 0.0) > top
+
+
+def _make_guard(mujoco_function):
+    """A table entry for (height field, convex geom): MuJoCo's own function, skipped where the
+    geom is above the ground under it (same contacts, none of the prism-by-prism search)."""
+
+    @numba.cfunc(types.int32(types.intp, types.intp, types.intp, types.int32, types.int32,
+                             types.float64))  # fmt: skip
+    def guard(m, d, con, g1, g2, margin):
+        mp, dp = _i8(m), _i8(d)
+        h = _i4(mp[_M_DATAID])[g1]
+        hsize = numba.carray(_f8(mp[_M_HSIZE]), (4 * (h + 1),))[4 * h : 4 * h + 4]
+        nrow, ncol = _i4(mp[_M_NROW])[h], _i4(mp[_M_NCOL])[h]
+        adr = _i4(mp[_M_ADR])[h]
+        data = numba.carray(_f4(mp[_M_HDATA]), (adr + nrow * ncol,))[adr:]
+        g = max(g1, g2) + 1
+        xpos = numba.carray(_f8(dp[_D_XPOS]), (3 * g,))
+        xmat = numba.carray(_f8(dp[_D_XMAT]), (9 * g,))
+        aabb = numba.carray(_f8(mp[_M_AABB]), (6 * g,))
+        R = xmat[9 * g1 : 9 * g1 + 9]
+        if _above_the_field(hsize, nrow, ncol, data, R, xpos, xmat, aabb, g1, g2, margin):
+            return 0
+        return mujoco_function(m, d, con, g1, g2, margin)
+
+    return guard
+
+
+#: the convex types whose height-field search the guard shortcuts (spheres: _sphere_hfield_cfunc)
+_GUARDED = [t.value for t in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+            mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_MESH)]  # fmt: skip
+_MUJOCO_GUARDED = {t: _TABLE[_HFIELD * _NGEOM + t] for t in _GUARDED}
+_GUARDS = {t: _make_guard(_PROTO(f)) for t, f in _MUJOCO_GUARDED.items() if f}
+
+
 _lock = threading.Lock()
 _requested: str | None = None  # the mode this process's envs asked for (use())
 
@@ -316,12 +395,18 @@ def sphere_hfield(
     return out[:n].copy()
 
 
+def _set_table(ours: bool) -> None:
+    _TABLE[_SLOT] = _sphere_hfield_cfunc.address if ours else _MUJOCO_FUNCTION
+    for t, guard in _GUARDS.items():
+        _TABLE[_HFIELD * _NGEOM + t] = guard.address if ours else _MUJOCO_GUARDED[t]
+
+
 def install() -> None:
     """Makes MuJoCo use :func:`sphere_hfield`'s contacts for every sphere–height-field pair in
     this process (idempotent)."""
     global _requested
     with _lock:
-        _TABLE[_SLOT] = _sphere_hfield_cfunc.address
+        _set_table(True)
         _requested = None
 
 
@@ -330,7 +415,7 @@ def uninstall() -> None:
     asked for with :func:`use`."""
     global _requested
     with _lock:
-        _TABLE[_SLOT] = _MUJOCO_FUNCTION
+        _set_table(False)
         _requested = None
 
 
@@ -349,7 +434,7 @@ def use(mode: str) -> None:
                 "with different modes in separate processes (or call "
                 "envs.terrain.sphere_contact.uninstall() once the first is gone)."
             )
-        _TABLE[_SLOT] = _sphere_hfield_cfunc.address if mode == "closest" else _MUJOCO_FUNCTION
+        _set_table(mode == "closest")
         _requested = mode
 
 
