@@ -272,16 +272,26 @@ def _collide(hsize, nrow, ncol, data, radius, p, margin, out):
 _MAX_CONTACTS = 50  # mjMAXCONPAIR: the room MuJoCo gives one geom pair
 
 
-@numba.cfunc(
-    types.int32(types.intp, types.intp, types.intp, types.int32, types.int32, types.float64)
+#: mjfCollision: (const mjModel*, mjData*, mjPreContact*, int g1, int g2, mjtNum margin) -> int
+_SIGNATURE = types.int32(
+    types.intp, types.intp, types.intp, types.int32, types.int32, types.float64
 )
-def _sphere_hfield_cfunc(m, d, con, g1, g2, margin):
-    mp, dp = _i8(m), _i8(d)
+
+
+@numba.njit
+def _field(mp, g1):
+    """Height field geom g1's size, grid and elevation data, read from the mjModel at ``mp``."""
     h = _i4(mp[_M_DATAID])[g1]
     hsize = numba.carray(_f8(mp[_M_HSIZE]), (4 * (h + 1),))[4 * h : 4 * h + 4]
     nrow, ncol = _i4(mp[_M_NROW])[h], _i4(mp[_M_NCOL])[h]
     adr = _i4(mp[_M_ADR])[h]
-    data = numba.carray(_f4(mp[_M_HDATA]), (adr + nrow * ncol,))[adr:]
+    return hsize, nrow, ncol, numba.carray(_f4(mp[_M_HDATA]), (adr + nrow * ncol,))[adr:]
+
+
+@numba.cfunc(_SIGNATURE)
+def _sphere_hfield_cfunc(m, d, con, g1, g2, margin):
+    mp, dp = _i8(m), _i8(d)
+    hsize, nrow, ncol, data = _field(mp, g1)
     radius = _f8(mp[_M_SIZE])[3 * g2]
     xpos = numba.carray(_f8(dp[_D_XPOS]), (3 * (max(g1, g2) + 1),))
     R = numba.carray(_f8(dp[_D_XMAT]), (9 * (g1 + 1),))[9 * g1 :]
@@ -350,15 +360,10 @@ def _make_guard(mujoco_function):
     """A table entry for (height field, convex geom): MuJoCo's own function, skipped where the
     geom is above the ground under it (same contacts, none of the prism-by-prism search)."""
 
-    @numba.cfunc(types.int32(types.intp, types.intp, types.intp, types.int32, types.int32,
-                             types.float64))  # fmt: skip
+    @numba.cfunc(_SIGNATURE)
     def guard(m, d, con, g1, g2, margin):
         mp, dp = _i8(m), _i8(d)
-        h = _i4(mp[_M_DATAID])[g1]
-        hsize = numba.carray(_f8(mp[_M_HSIZE]), (4 * (h + 1),))[4 * h : 4 * h + 4]
-        nrow, ncol = _i4(mp[_M_NROW])[h], _i4(mp[_M_NCOL])[h]
-        adr = _i4(mp[_M_ADR])[h]
-        data = numba.carray(_f4(mp[_M_HDATA]), (adr + nrow * ncol,))[adr:]
+        hsize, nrow, ncol, data = _field(mp, g1)
         g = max(g1, g2) + 1
         xpos = numba.carray(_f8(dp[_D_XPOS]), (3 * g,))
         xmat = numba.carray(_f8(dp[_D_XMAT]), (9 * g,))
