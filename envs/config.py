@@ -131,8 +131,9 @@ class LocomotionConfig:
     """Sphere (foot) contacts with the height field: ``"closest"`` — one per touching face, edge
     or vertex of the surface, at the exact closest points (``envs.terrain.sphere_contact``; on
     hills 4.9 contacts per step instead of 13 and half the ``mj_step`` time) — or ``"mujoco"``,
-    MuJoCo's one per prism within the margin. Process-wide (MuJoCo's collision table): envs of one
-    process must agree."""
+    MuJoCo's one per prism within the margin. ``"closest"`` also puts an exact guard in front of
+    MuJoCo's search for the other convex geoms (skipped where a geom is above the ground under
+    it). Process-wide (MuJoCo's collision table): envs of one process must agree."""
     terrain_curriculum: str = "off"
     """``"off"``: every tile at ``terrain_stage``; ``"curriculum"``: at each reset env i's tile is
     regenerated at a stage drawn uniformly in [0, N_max] of a type drawn uniformly, and N_max rises
