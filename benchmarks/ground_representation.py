@@ -150,19 +150,21 @@ def main() -> None:
             (terrain, "hfield 10 cm"), (terrain, "hfield 10 cm, closest")]  # fmt: skip
     rows = []
     for terrain, ground in cases:
-        r = measure(ground, terrain, args.seeds, args.steps)
+        # the plane right before each case: the cores' speed drifts over a run, so each ratio
+        # compares two measurements taken seconds apart
+        plane = measure("plane", "flat", args.seeds, args.steps)["mj_step_us"]
+        r = {**measure(ground, terrain, args.seeds, args.steps), "plane_us_before": plane}
         rows.append(r)
         print(f"{terrain:16s} {ground:13s} contacts {r['contacts_per_step']:6.2f} "
               f"mj_step {r['mj_step_us']:6.1f} µs", flush=True)  # fmt: skip
-    flat = rows[0]["mj_step_us"]
     for r in rows:
-        r["mj_step_vs_flat"] = r["mj_step_us"] / flat
-        r["flat_rate_ratio"] = flat / r["mj_step_us"]
+        r["mj_step_vs_flat"] = r["mj_step_us"] / r["plane_us_before"]
+        r["flat_rate_ratio"] = r["plane_us_before"] / r["mj_step_us"]
     write_csv(rows, "ground_representation")
     notes = (
         "Stage 9 of each type (8 tiles × 400 physics steps, Go1 at home pose + N(0, 0.3²) action "
         "noise, one thread; medians of MuJoCo's timers over tiles). `flat_rate_ratio` = plane "
-        "µs / this µs: the raw physics rate relative to the flat plane (the issue's goal for the "
+        "µs (measured right before the case: `plane_us_before`) / this µs: the raw physics rate relative to the flat plane (the issue's goal for the "
         "raw rollout: ≥ 0.7). `hfield, feet` sees no body–ground contact (a lower bound for "
         "body proxies, not a usable ground); `boxes` have vertical risers where the field ramps "
         "over one 5 cm cell; `closest` rows collide the feet with the same field by "

@@ -17,6 +17,7 @@ CASES = {
     "update_time": ["--quick", "--batch", "512", "--threads", "1"],
     "env_throughput": ["--steps", "3", "--rounds", "1", "--threads", "1", "--num-envs", "16"],
     "ground_representation": ["--seeds", "1", "--steps", "20"],
+    "rough_vs_flat": ["--num-envs", "4", "--steps", "2", "--rounds", "1", "--threads", "1"],
     "terrain_ceiling": [
         "--runs",
         "benchmarks/results/teacher_default/v7_seed2",
