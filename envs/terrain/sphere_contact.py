@@ -380,7 +380,9 @@ def _make_guard(mujoco_function):
 _GUARDED = [t.value for t in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_ELLIPSOID,
             mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_MESH)]  # fmt: skip
 _MUJOCO_GUARDED = {t: _TABLE[_HFIELD * _NGEOM + t] for t in _GUARDED}
-_GUARDS = {t: _make_guard(_PROTO(f)) for t, f in _MUJOCO_GUARDED.items() if f}
+# one guard per distinct MuJoCo function (MuJoCo 4.1: mjc_ConvexHField for all five), so one compile
+_GUARD_OF = {f: _make_guard(_PROTO(f)) for f in set(_MUJOCO_GUARDED.values()) if f}
+_GUARDS = {t: _GUARD_OF[f] for t, f in _MUJOCO_GUARDED.items() if f}
 
 
 _lock = threading.Lock()
