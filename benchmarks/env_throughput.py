@@ -93,6 +93,27 @@ def raw_rollout(core, inputs, out: tuple[np.ndarray, np.ndarray]) -> None:
                               nstep=core.cfg.decimation, state=out[0], sensordata=out[1])  # fmt: skip
 
 
+def timed_round(env, core, td, actions, out):
+    """One round: ``env`` stepped through ``actions`` (its rollout calls recorded), then, right
+    away, the raw replay of those calls. Returns ``(td, env steps/s, raw steps/s, recorded)``."""
+    rollout_fn, recorded = core.physics.rollout.rollout, []
+
+    def recording(model, datas, initial_state, ctrl, **kw):
+        recorded.append((initial_state.copy(), ctrl.copy()))
+        return rollout_fn(model, datas, initial_state, ctrl, **kw)
+
+    core.physics.rollout.rollout = recording
+    try:
+        t = time.perf_counter()
+        td = run_steps(env, td, actions)
+        env_rate = core.cfg.num_envs * len(actions) / (time.perf_counter() - t)
+    finally:
+        core.physics.rollout.rollout = rollout_fn
+    t = time.perf_counter()
+    raw_rollout(core, recorded, out)  # identical physics work, nothing else
+    return td, env_rate, core.cfg.num_envs * len(actions) / (time.perf_counter() - t), recorded
+
+
 def time_env_and_replay(
     cfg: LocomotionConfig,
     steps: int,
@@ -112,26 +133,12 @@ def time_env_and_replay(
     env = TransformedEnv(env, paper_cost_transform(env, fused=fused_costs))
     td = env.reset()
     td = run_steps(env, td, random_actions(env, 3, action_std))  # warm-up
-    rollout_fn = core.physics.rollout.rollout
     m = core.model
     out = core.physics.out_state.copy(), core.physics.out_sens.copy()
-    env_rates, raw_rates, ratios, recorded = [], [], [], []
-
-    def recording(model, datas, initial_state, ctrl, **kw):
-        recorded.append((initial_state.copy(), ctrl.copy()))
-        return rollout_fn(model, datas, initial_state, ctrl, **kw)
-
+    env_rates, raw_rates, ratios = [], [], []
     for _ in range(rounds):
-        recorded.clear()
         actions = random_actions(env, steps, action_std)
-        core.physics.rollout.rollout = recording
-        t = time.perf_counter()
-        td = run_steps(env, td, actions)
-        env_rate = cfg.num_envs * steps / (time.perf_counter() - t)
-        core.physics.rollout.rollout = rollout_fn
-        t = time.perf_counter()
-        raw_rollout(core, recorded, out)  # identical physics work, nothing else
-        raw_rate = cfg.num_envs * steps / (time.perf_counter() - t)
+        td, env_rate, raw_rate, recorded = timed_round(env, core, td, actions, out)
         env_rates.append(env_rate)
         raw_rates.append(raw_rate)
         ratios.append(env_rate / raw_rate)

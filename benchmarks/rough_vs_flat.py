@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -26,7 +25,7 @@ from torchrl.envs import TransformedEnv
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import save_plot, subplots, write_csv, write_markdown  # noqa: E402
-from env_throughput import random_actions, raw_rollout, run_steps  # noqa: E402
+from env_throughput import random_actions, run_steps, timed_round  # noqa: E402
 
 from envs import (  # noqa: E402
     DomainRandomization,
@@ -51,28 +50,17 @@ class Timed:
     def __init__(self, cfg: LocomotionConfig, action_std: float) -> None:
         base = LeggedLocomotion(cfg)
         self.env = TransformedEnv(base, paper_cost_transform(base))
-        self.core, self.n, self.std = base.core, cfg.num_envs, action_std
+        self.core, self.std = base.core, action_std
         self.td = run_steps(self.env, self.env.reset(), random_actions(self.env, 3, action_std))
         self.out = self.core.physics.out_state.copy(), self.core.physics.out_sens.copy()
 
     def round(self, steps: int) -> tuple[float, float]:
         """(env steps/s, raw rollout steps/s) over ``steps`` control steps."""
-        physics, recorded = self.core.physics, []
-        rollout_fn = physics.rollout.rollout
-
-        def recording(model, datas, initial_state, ctrl, **kw):
-            recorded.append((initial_state.copy(), ctrl.copy()))
-            return rollout_fn(model, datas, initial_state, ctrl, **kw)
-
         actions = random_actions(self.env, steps, self.std)
-        physics.rollout.rollout = recording
-        t = time.perf_counter()
-        self.td = run_steps(self.env, self.td, actions)
-        env_rate = self.n * steps / (time.perf_counter() - t)
-        physics.rollout.rollout = rollout_fn
-        t = time.perf_counter()
-        raw_rollout(self.core, recorded, self.out)
-        return env_rate, self.n * steps / (time.perf_counter() - t)
+        self.td, env_rate, raw_rate, _ = timed_round(
+            self.env, self.core, self.td, actions, self.out
+        )
+        return env_rate, raw_rate
 
 
 def main() -> None:
