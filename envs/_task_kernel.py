@@ -31,7 +31,7 @@ def _task_step(
     observation, privileged, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
     com_frame, foot_contact, desired_contact, foot_velocity_xy, foot_slip, foot_height,
     tracking_error, terminated, truncated, joint_pos, joint_vel, orthogonal_velocity,
-    base_lin_vel, base_ang_vel, foot_clearance, command_out,  # outputs
+    base_lin_vel, base_ang_vel, foot_clearance, command_out, torque_sq_out, smoothness_out,  # out
 ):  # fmt: skip
     N, dec = states.shape[0], states.shape[1]
     nj, nl, nb = qpos_idx.shape[0], s_touch.shape[0], body_contact.shape[1]
@@ -117,12 +117,14 @@ def _task_step(
             rt = k_track * (math.exp(-w_xy) + math.exp(-1.5 * w_wz))
         else:
             rt = -k_track * (w_xy + w_wz)
+        torque_sq_out[n, 0] = tau_sq / dec
         rq = -k_torque * tau_sq / dec
         d1, d2 = 0.0, 0.0
         for j in range(nj):
             q1, q2 = q_des_hist[n, 0, j], q_des_hist[n, 1, j]
             d1 += (q_des[n, j] - q1) ** 2
             d2 += (q_des[n, j] - 2.0 * q1 + q2) ** 2
+        smoothness_out[n, 0] = d1 + d2
         rs = -k_smooth * (d1 + d2)
         # summed in float64 whatever the outputs' dtype
         r_track[n], r_torque[n], r_smooth[n], reward[n] = rt, rq, rs, rt + rq + rs
@@ -308,7 +310,7 @@ class CompiledTaskStep:
         terminated, truncated = b(N), b(N)
         joint_pos, joint_vel, orthogonal_velocity = f(N, nj), f(N, nj), f(N, 3)
         base_lin_vel, base_ang_vel, command_out = f(N, 3), f(N, 3), f(N, 3)
-        foot_clearance = f(N, nl)
+        foot_clearance, torque_sq, smoothness = f(N, nl), f(N, 1), f(N, 1)
         command = core.command.copy()
         r = core.randomization
         sc = self._scalars
@@ -322,7 +324,7 @@ class CompiledTaskStep:
             obs, priv, reward, r_track, r_torque, r_smooth, joint_torque, body_contact,
             com_frame, foot_contact, desired_contact, foot_vel, foot_slip, foot_height,
             tracking_error, terminated, truncated, joint_pos, joint_vel, orthogonal_velocity,
-            base_lin_vel, base_ang_vel, foot_clearance, command_out,
+            base_lin_vel, base_ang_vel, foot_clearance, command_out, torque_sq, smoothness,
         )  # fmt: skip
         if core.curriculum is not None:  # (its arguments are copies: build them only then)
             core._track_traversability(command[:, :2], s[:, core.index.trunk_linvel][:, :2])
@@ -348,6 +350,8 @@ class CompiledTaskStep:
             "base_lin_vel": base_lin_vel,
             "base_ang_vel": base_ang_vel,
             "tracking_error": tracking_error,
+            "torque_sq": torque_sq,
+            "smoothness": smoothness,
         }
         return {
             "observation": obs,

@@ -80,11 +80,11 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
         r_track = -k_track * (w_xy + w_wz)
     else:
         r_track = k_track * (np.exp(-w_xy) + np.exp(-1.5 * w_wz))
-    r_torque = -core.k_torque * (tau**2).sum(-1).mean(1)
+    torque_sq = (tau**2).sum(-1).mean(1)  # Σ_j τ_j², averaged over the substeps
     q1, q2 = core.q_des_hist[:, 0], core.q_des_hist[:, 1]
-    r_smooth = -cfg.k_smoothness * (
-        ((q_des - q1) ** 2).sum(1) + ((q_des - 2 * q1 + q2) ** 2).sum(1)
-    )
+    smoothness = ((q_des - q1) ** 2).sum(1) + ((q_des - 2 * q1 + q2) ** 2).sum(1)
+    r_torque = -core.k_torque * torque_sq
+    r_smooth = -cfg.k_smoothness * smoothness
 
     # --- histories (after rewards, which use the previous targets)
     core.err_hist = np.roll(core.err_hist, 1, axis=1)
@@ -117,6 +117,8 @@ def task_step_numpy(core, q_des, a, start_state, states, sens, applied=None) -> 
         "base_lin_vel": lin_vel_b,
         "base_ang_vel": ang_vel_b,
         "tracking_error": (err_xy + err_wz)[:, None],
+        "torque_sq": torque_sq[:, None],
+        "smoothness": smoothness[:, None],
     }
     core._resample_due_commands()
     obs = core._observe(None, gravity_b, ang_vel_b, q, dq, phase, base_height, lin_vel_b,

@@ -7,7 +7,8 @@ mean action (torchrl's ``ExplorationType.DETERMINISTIC``) and returns per-step a
   parts ``tracking_error/vx``, ``/vy``, ``/wz``;
 * ``cost/<name>`` — each constraint's per-step cost, in the unit of its limit ``D``;
 * ``reward/<term>`` — the reward terms; ``torque_sq`` = E‖τ‖² (N²m²) and ``smoothness`` =
-  E[‖Δq_des‖² + ‖Δ²q_des‖²] (rad²), recovered from the rewards through their coefficients;
+  E[‖Δq_des‖² + ‖Δ²q_des‖²] (rad²), the quantities the torque and smoothness rewards scale
+  (measured as signals, so they are defined whatever the coefficients, zero included);
 * ``traversability`` — :func:`traversability`; ``falls`` — terminations per env-minute;
 * ``terrain_mean_stage`` — on generated terrain, the mean stage of the tiles the envs started on.
 
@@ -80,8 +81,6 @@ def summarize_rollout(
 ) -> dict[str, float]:
     """The evaluation metrics from a ``[N, T]`` rollout of ``env`` (see the module docstring)."""
     nxt = rollout["next"]
-    core = env.base_env.core
-    cfg = core.cfg
     out: dict[str, float] = {
         "tracking_error": float(nxt["signals", "tracking_error"].mean()),
         "reward": float(nxt["reward"].mean()),
@@ -91,8 +90,8 @@ def summarize_rollout(
     out.update({f"cost/{n}": float(c) for n, c in zip(constraint_names, cost.tolist())})
     for k, v in nxt["reward_terms"].items():  # the env's terms (and a CostPenalty's, if any)
         out[f"reward/{k}"] = float(v.mean())
-    out["torque_sq"] = float(-nxt["reward_terms", "torque"].mean() / core.k_torque)
-    out["smoothness"] = float(-nxt["reward_terms", "smoothness"].mean() / cfg.k_smoothness)
+    out["torque_sq"] = float(nxt["signals", "torque_sq"].mean())  # measured: any coefficient
+    out["smoothness"] = float(nxt["signals", "smoothness"].mean())
     out["traversability"] = traversability(
         nxt["signals", "command"], nxt["signals", "base_lin_vel"]
     )

@@ -74,6 +74,8 @@ class LeggedLocomotion(EnvBase):
             "base_lin_vel": f(3),
             "base_ang_vel": f(3),
             "tracking_error": f(1),
+            "torque_sq": f(1),
+            "smoothness": f(1),
             "instability": b(1),
         }
 

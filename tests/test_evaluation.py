@@ -51,6 +51,23 @@ def test_standing_policy_scores_the_command_distribution_and_satisfies_static_co
     assert m["torque_sq"] > 0 and m["env_steps"] == 16 * 100
     # reward terms are the coefficients times the physical quantities
     assert math.isclose(m["reward/torque"], -base.core.k_torque * m["torque_sq"], rel_tol=1e-4)
+    assert math.isclose(m["reward/smoothness"], -base.config.k_smoothness * m["smoothness"],
+                        rel_tol=1e-4)  # fmt: skip
+
+
+def test_torque_and_smoothness_are_measured_when_their_rewards_are_off():
+    # the rewards do not act on the simulation: with both coefficients 0 the same policy, seed
+    # and commands give the same E‖τ‖² and smoothness (once 0/0 = NaN, when read off the rewards)
+    from dataclasses import replace
+
+    base = envs.LeggedLocomotion(num_envs=2)
+    actor = TeacherActor(base.core.obs_dim, base.core.priv_dim, base.core.nj)
+    on = evaluate_policy(actor, base.config, num_envs=4, seconds=0.5, seed=5)
+    off_cfg = replace(base.config, torque_scale=0.0, k_smoothness=0.0)
+    off = evaluate_policy(actor, off_cfg, num_envs=4, seconds=0.5, seed=5)
+    assert off["reward/torque"] == 0 and off["reward/smoothness"] == 0
+    assert off["torque_sq"] == pytest.approx(on["torque_sq"], rel=1e-6) and on["torque_sq"] > 0
+    assert off["smoothness"] == pytest.approx(on["smoothness"], rel=1e-6) and on["smoothness"] > 0
 
 
 def test_constraint_line_and_plots(tmp_path):
@@ -117,5 +134,6 @@ def test_torque_reward_equals_mujocos_own_actuator_forces(kernel, randomized):
                 mujoco.mj_step(m, d)
             ref = -core.k_torque * np.mean(tau_sq)
             assert out["reward_terms"]["torque"][i] == pytest.approx(ref, rel=1e-6), (t, i)
+            assert out["signals"]["torque_sq"][i, 0] == pytest.approx(np.mean(tau_sq), rel=1e-6)
     # the targets were far: some torque hit its limit, so the clip was part of what was compared
     assert np.abs(d.actuator_force).max() == pytest.approx(core.torque_limits.max(), rel=1e-9)
