@@ -29,6 +29,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (  # noqa: E402
     markdown_table,
@@ -45,8 +47,8 @@ from envs.command_response import (  # noqa: E402
     probe_follows,
     size_scaled_tolerance,
 )
-from legged.teacher import TeacherConfig, make_constraints  # noqa: E402
-from torchrl_cmdp.training.configs import load_config  # noqa: E402
+from legged.teacher import PRESETS, TeacherConfig, make_constraints  # noqa: E402
+from torchrl_cmdp.training.configs import config_flags, load_config, parse_config  # noqa: E402
 from torchrl_cmdp.training.runs import MetricsLog, finish_run  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,19 +68,31 @@ def flags(robot: str, smoke: bool) -> list[str]:
     return ["--robot", robot, "--seed", "0", "--budget-minutes", str(BUDGETS[robot])]
 
 
+#: fields that name where a run lives, not how it trains
+_NOT_PROTOCOL = ("output_dir", "run_name")
+
+
 def check_protocol(folder: Path, robot: str, smoke: bool) -> None:
-    """Refuses a run folder that was started with another robot, seed, preset or budget than
-    this protocol's (so a smoke run or a hand-made run is never counted as a table row)."""
+    """Refuses a run folder whose saved config differs from this protocol's in any field but
+    where it lives (robot, seed, preset, budget, but also a ``--limit``, ``--k-torque`` or an
+    ``--init-from`` given by hand): a smoke run or a hand-made run is never counted as a row."""
     if not (folder / "config.json").is_file():
         return
-    cfg = load_config(TeacherConfig, folder)
-    want = {"robot": robot, "seed": 0, "preset": "smoke" if smoke else "default"}
-    got = {"robot": cfg.robot, "seed": cfg.seed, "preset": cfg.preset}
-    if not smoke:
-        want["budget_minutes"], got["budget_minutes"] = BUDGETS[robot], cfg.budget_minutes
-    if got != want:
-        raise SystemExit(f"{folder}: started with {got}, not this table's {want}; move it away "
-                         "and run again")  # fmt: skip
+    got = load_config(TeacherConfig, folder)
+    want, _ = parse_config(TeacherConfig, PRESETS, flags(robot, smoke))
+
+    def value(cfg, name: str, owner: str | None):
+        return getattr(getattr(cfg, owner) if owner else cfg, name)
+
+    diff = {
+        name: (value(got, name, owner), value(want, name, owner))
+        for name, (owner, _, _) in config_flags(TeacherConfig).items()
+        if name not in _NOT_PROTOCOL and value(got, name, owner) != value(want, name, owner)
+    }
+    if diff:
+        shown = ", ".join(f"{k} {g!r} (protocol: {w!r})" for k, (g, w) in sorted(diff.items()))
+        raise SystemExit(f"{folder}: started with {shown}, not this table's protocol; move it "
+                         "away and run again")  # fmt: skip
 
 
 def robot_figures(folder: Path) -> dict:
@@ -94,6 +108,8 @@ def robot_figures(folder: Path) -> dict:
                          "(python recipes/evaluate.py FOLDER)")  # fmt: skip
     probes = json.loads((folder / "command_response.json").read_text())
     rows = MetricsLog(folder / "metrics.csv", torchrl_loggers=False).rows
+    if not rows:
+        raise ValueError(f"{folder}/metrics.csv: no rows; the run's log is missing")
     spec = envs.get_robot(cfg.robot)
     mass = float(envs.build_model(spec).body_mass.sum())
     tol = size_scaled_tolerance(spec.nominal_base_height,
@@ -111,8 +127,8 @@ def robot_figures(folder: Path) -> dict:
     out["probes_followed"] = sum(probe_follows(p, tol) for p in probes)
     out["probes_followed_unscaled"] = sum(probe_follows(p, PROBE_TOLERANCE) for p in probes)
     out["probes"] = len(probes)
-    for axis in ("v_x", "v_y", "w_z"):
-        out[f"probe_max_err/{axis}"] = max(p[f"err_{axis}"] for p in probes)
+    for axis in ("v_x", "v_y", "w_z"):  # NaN (every env of a probe fell) propagates
+        out[f"probe_max_err/{axis}"] = float(np.max([p[f"err_{axis}"] for p in probes]))
     out["tracking_error"] = ev["tracking_error"]
     out["traversability"] = ev["traversability"]
     out["falls_per_env_minute"] = ev["falls_per_env_minute"]
@@ -120,9 +136,21 @@ def robot_figures(folder: Path) -> dict:
     out["rms_torque_per_kg"] = math.sqrt(ev["torque_sq"] / spec.n_joints) / mass
     out["env_steps"] = rows[-1]["env_steps"]
     out["wall_min"] = rows[-1]["wall_s"] / 60
-    out["goal"] = (satisfied == out["constraints"] and out["gait_ok"]
+    out["goal"] = (satisfied == out["constraints"] and out["gait_ok"] and out["probes"] > 0
                    and out["probes_followed"] == out["probes"])  # fmt: skip
     return out
+
+
+def progress(folder: Path, robot: str) -> str:
+    """Where an unfinished run stands: "not started" or "in progress: X of Y min, N M steps"."""
+    rows = []
+    if (folder / "metrics.csv").is_file():
+        rows = MetricsLog(folder / "metrics.csv", torchrl_loggers=False).rows
+    if not rows:
+        return "not started"
+    last = rows[-1]
+    return (f"in progress: {last['wall_s'] / 60:.0f} of {BUDGETS[robot]} min, "
+            f"{last['env_steps'] / 1e6:.1f} M steps")  # fmt: skip
 
 
 def picture(folder: Path, png: Path) -> str:
@@ -150,15 +178,20 @@ def report(out: Path, folders: dict[str, Path], pictures: bool = True) -> Path:
     write_csv([{k: v for k, v in f.items() if k != "tolerance"} for f in figs] or [{"robot": ""}],
               f"{out.name}/robot_table")  # fmt: skip
     default = {c.name: c.limit for c in envs.paper_constraints("raibo")}
+    by_robot = {f["robot"]: f for f in figs}
     table = []
-    for f in figs:
+    for robot, folder in folders.items():  # the paper's order; an unfinished run says so
+        if robot not in by_robot:
+            table.append({"robot": robot, "budget": progress(folder, robot), "goal": "—"})
+            continue
+        f = by_robot[robot]
         row = {"robot": f["robot"], "mass (kg)": round(f["mass_kg"], 1)}
         for name, short in SHORT.items():
             lim = f[f"limit/{name}"]
             mark = "" if f[f"cost/{name}"] <= lim else " ✗"
             extra = f" [{lim:g}]" if lim != default[name] else ""
             row[short] = f"{f[f'cost/{name}']:.3f}{extra}{mark}"
-        tol = " / ".join(f"{t:.2f}" for t in f["tolerance"])
+        tol = " / ".join(f"{t:.3f}" for t in f["tolerance"])
         row.update({
             "satisfied": f"{f['satisfied']}/{f['constraints']}",
             "trot / walk": f["gait_ok"],
@@ -184,9 +217,10 @@ def report(out: Path, folders: dict[str, Path], pictures: bool = True) -> Path:
         f"Runs: {', '.join(f'{r}: `{_shown(f)}`' for r, f in done.items()) or 'none finished'} "
         f"({len(done)} of {len(folders)} finished).",
     ])  # fmt: skip
-    path = write_markdown(table or [{"robot": "(no finished run)"}], f"{out.name}/robot_table",
+    finished = next((row for row in table if "mass (kg)" in row), None)
+    path = write_markdown(table, f"{out.name}/robot_table",
                           "The paper's robot table: one recipe, one set of constraints",
-                          notes=notes)  # fmt: skip
+                          notes=notes, columns=list(finished or ("robot", "budget", "goal")))  # fmt: skip
     fig, ax = subplots(1, 2, figsize=(10, 3.6))
     names = [f["robot"] for f in figs]
     ax[0].bar(names, [f["tracking_error"] for f in figs], color="C0")

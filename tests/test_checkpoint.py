@@ -416,6 +416,7 @@ def test_finish_run_reuses_resumes_or_starts_a_run(tmp_path):
         "pathlib.Path(a[a.index('--output-dir') + 1]) / a[a.index('--run-name') + 1]\n"
         "run.mkdir(parents=True, exist_ok=True)\n"
         "(run / 'calls.json').write_text(json.dumps(a))\n"
+        "print('called with', a)\n"
         "if '--fail' in a: sys.exit(3)\n"
         "(run / 'eval.json').write_text('{}')\n"
     )
@@ -432,5 +433,7 @@ def test_finish_run_reuses_resumes_or_starts_a_run(tmp_path):
     (folder / "checkpoints" / "latest.pt").write_text("x")
     assert finish_run(recipe, folder, ["--seed", "1"], tmp_path / "a.log")
     assert json.loads((folder / "calls.json").read_text()) == ["--resume", str(folder)]
+    log = (tmp_path / "a.log").read_text()  # the resume's output follows the first start's
+    assert log.index("'--seed'") < log.index("'--resume'")
     with pytest.raises(SystemExit, match="b.log"):
         finish_run(recipe, tmp_path / "grid" / "b", ["--fail"], tmp_path / "b.log")

@@ -103,4 +103,42 @@ def test_smoke_table_reads_its_run_and_reuses_it(tmp_path, monkeypatch, capsys):
 def test_report_only_lists_every_robot_of_the_protocol(tmp_path, monkeypatch):
     monkeypatch.setenv("BENCH_RESULTS_DIR", str(tmp_path))
     text = rt.main(["--report-only", "--robots", "hound", "--no-pictures"]).read_text()
-    assert "(no finished run)" in text and "(0 of 7 finished)" in text
+    assert "(0 of 7 finished)" in text
+    for robot in rt.BUDGETS:  # every robot has its row, saying where it stands
+        assert f"| {robot} | not started | — |" in text
+
+
+def _saved_run(folder, argv):
+    """A run folder holding only the ``config.json`` the recipe would write for ``argv``."""
+    import dataclasses
+
+    from legged.teacher import PRESETS, TeacherConfig
+    from torchrl_cmdp.training.configs import parse_config
+
+    cfg, _ = parse_config(TeacherConfig, PRESETS, argv)
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"config": dataclasses.asdict(cfg)}))
+    return folder
+
+
+def test_protocol_refuses_any_hand_changed_field_but_where_the_run_lives(tmp_path):
+    ok = _saved_run(tmp_path / "ok", rt.flags("hound", False) + ["--output-dir", "x",
+                                                                 "--run-name", "y"])  # fmt: skip
+    rt.check_protocol(ok, "hound", smoke=False)  # the protocol's own run, wherever it was written
+    rt.check_protocol(tmp_path / "absent", "hound", smoke=False)  # nothing there yet: fine
+    for extra, field in ((["--limit", "body_contact=0.05"], "limits"),
+                         (["--k-torque", "0.01"], "k_torque"),
+                         (["--seed", "1"], "seed")):  # fmt: skip
+        bad = _saved_run(tmp_path / field, rt.flags("hound", False) + extra)
+        with pytest.raises(SystemExit, match=rf"started with {field} .*not this table's"):
+            rt.check_protocol(bad, "hound", smoke=False)
+    with pytest.raises(SystemExit, match=r"budget_minutes 45.0 \(protocol: 90.0\), robot .hound."):
+        rt.check_protocol(ok, "atlas", smoke=False)
+
+
+def test_an_unfinished_run_is_a_row_that_says_how_far_it_got(tmp_path):
+    run = tmp_path / "atlas"
+    run.mkdir()
+    (run / "metrics.csv").write_text("wall_s,env_steps\n600,1000000\n1620,11500000\n")
+    assert rt.progress(run, "atlas") == "in progress: 27 of 90 min, 11.5 M steps"
+    assert rt.progress(tmp_path / "go1", "go1") == "not started"

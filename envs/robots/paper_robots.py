@@ -3,9 +3,10 @@ quadruped (KAIST) and an Atlas-class humanoid.
 
 Kim et al. train seven robots with one recipe (the paper: 11-135 kg; a 0.3 m tall dog with 0.4 m legs up
 to a 1.9 m tall humanoid with 0.9 m legs). No description of Raibo or Hound is public, and
-nothing is downloaded here, so those two are *class* models: the published total mass and
-the leg layout (both dog-like, knees pointing back), every other number an estimate chosen to
-be typical of an electric quadruped of that mass. The humanoid follows the published Atlas
+nothing is downloaded here, so those two are *class* models: a total mass (Hound's 45 kg is
+published; Raibo's 27 kg is our estimate for its class) and the leg layout (both dog-like,
+knees pointing back), every other number an estimate chosen to be typical of an electric
+quadruped of that mass. The humanoid follows the published Atlas
 v4/v5 description (DRC Atlas, Boston Dynamics / IHMC / drake) for its legs; its upper body is
 lumped into the trunk. Each docstring says which numbers are which.
 

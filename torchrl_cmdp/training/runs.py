@@ -362,11 +362,14 @@ class MetricsLog:
         _atomic_write(self.path, buf.getvalue())
 
 
-def finish_run(recipe: str | Path, folder: str | Path, flags: Sequence[str], log: str | Path) -> bool:
+def finish_run(
+    recipe: str | Path, folder: str | Path, flags: Sequence[str], log: str | Path
+) -> bool:
     """Brings the run in ``folder`` to its end by running ``recipe`` in a subprocess: nothing
     when it has ended (``eval.json`` is there), ``--resume`` when it has a checkpoint, else (never
     started, or killed before its first checkpoint) a fresh start with ``flags`` plus
-    ``--output-dir``/``--run-name`` of ``folder``; output to ``log``. Returns whether it trained.
+    ``--output-dir``/``--run-name`` of ``folder``; output appended to ``log``. Returns whether it
+    trained.
     A grid of runs built on this is resumable: run it again and finished runs are reused.
 
     Raises ``SystemExit`` naming the log when the recipe fails.
@@ -380,10 +383,9 @@ def finish_run(recipe: str | Path, folder: str | Path, flags: Sequence[str], log
         shutil.rmtree(folder, ignore_errors=True)
         cmd = [sys.executable, str(recipe), *flags, "--output-dir", str(folder.parent),
                "--run-name", folder.name]  # fmt: skip
-    with open(log, "w") as out:
+    with open(log, "a") as out:  # a resumed run adds to its log, never wipes it
         res = subprocess.run(cmd, stdout=out, stderr=subprocess.STDOUT)
     if res.returncode != 0:
         raise SystemExit(f"{folder.name}: training failed (exit {res.returncode}); see {log}, "
                          "then run this command again to resume.")  # fmt: skip
     return True
-
