@@ -34,7 +34,7 @@ from envs.locomotion import LeggedLocomotion
 from envs.randomization import DomainRandomization
 from envs.reward_only import GO1_COEFFICIENTS, REWARD_ONLY_TERMS, reward_only_fields
 from envs.rewards import BUILTIN_REWARDS, register_reward, reward_term_names
-from envs.robot_defaults import ROBOT_DEFAULTS, RobotDefaults, robot_defaults
+from envs.robot_defaults import PAPER_REFERENCE_MASS, ROBOT_DEFAULTS, RobotDefaults, robot_defaults
 from envs.robots import *  # noqa: F401,F403  (RobotSpec, built-in robots, MJCF builders)
 from envs.robots import __all__ as _robots_all
 
@@ -46,6 +46,7 @@ __all__ = [
     "ENV_CONSTRAINTS",
     "GO1_COEFFICIENTS",
     "REWARD_ONLY_TERMS",
+    "PAPER_REFERENCE_MASS",
     "ROBOT_DEFAULTS",
     "RobotDefaults",
     "TORQUE_COEFFICIENTS",

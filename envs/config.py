@@ -97,6 +97,11 @@ class LocomotionConfig:
     """s_τ in k_τ = s_τ·k̂_τ·m̄/m."""
     k_torque: float | None = None
     """k̂_τ; ``None`` takes the paper's value for the robot (``envs.ROBOT_DEFAULTS``)."""
+    torque_reference_mass: float | None = None
+    """m̄ (kg) in k_τ = s_τ·k̂_τ·m̄/m, m the simulated robot's mass. ``None``: the robot's own
+    published mass (m̄/m only corrects the model's mass error: k̂_τ acts as tuned for that
+    robot; the suite's default, on which its Go1 defaults were tuned); ``envs.PAPER_REFERENCE_MASS``
+    (27 kg, Raibo): the paper's compensation across robots (Go1 × 2.25, Atlas × 0.2)."""
     fall_height_ratio: float = 0.4
     """Terminate when base height < ratio × nominal height."""
     fall_tilt: float = 1.2
@@ -251,6 +256,7 @@ class LocomotionConfig:
             ),
             "torque_scale": number(0, K_MAX, open_lo=False),
             "k_torque": optional(number(0, K_MAX, open_lo=False)),
+            "torque_reference_mass": optional(number(0, 1e4)),
             "fall_height_ratio": number(0, 1),
             "fall_tilt": number(0, math.pi),
             "com_height_ratio": pair,

@@ -84,7 +84,9 @@ class LocomotionCore:
             if config.k_torque is not None
             else robot_defaults(config.robot).k_torque
         )
-        ref_mass = self.spec.reference_mass or self.mass
+        ref_mass = config.torque_reference_mass  # m̄; None: the robot's own published mass
+        if ref_mass is None:
+            ref_mass = self.spec.reference_mass or self.mass
         self.k_torque = config.torque_scale * k_hat * ref_mass / self.mass
         offsets = config.phase_offsets
         if offsets is None:

@@ -7,13 +7,23 @@ smaller foot clearance / height limits, Atlas larger ones and a larger contact-v
 its box feet). The generic 35-kg biped takes Atlas's limits and k̂_τ 0.002 (Atlas's scaled to
 its mass class: an estimate). ``--robot NAME`` is all a user types; ``--k-torque`` and
 ``--limit NAME=VALUE`` still override.
+
+Mass compensation: the paper sets k_τ = s_τ·k̂_τ·m̄/m with m̄ its reference robot's mass (Raibo).
+By default this suite takes m̄ = the robot's own mass (k_τ = s_τ·k̂_τ), so each k̂_τ of the table
+acts on its robot as tuned; ``--torque-reference-mass 27`` (:data:`PAPER_REFERENCE_MASS`) gives
+the paper's compensation (Go1 × 2.25, Mini-cheetah × 3.0, Atlas × 0.2 of the default's k_τ).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ROBOT_DEFAULTS", "RobotDefaults", "robot_defaults"]
+__all__ = ["PAPER_REFERENCE_MASS", "ROBOT_DEFAULTS", "RobotDefaults", "robot_defaults"]
+
+#: m̄ of the paper's torque-coefficient compensation k_τ = s_τ·k̂_τ·m̄/m: the mass of its
+#: reference robot, Raibo (kg; our Raibo-class model weighs this). The suite's default
+#: (``LocomotionConfig.torque_reference_mass`` None) uses each robot's own mass instead.
+PAPER_REFERENCE_MASS = 27.0
 
 
 @dataclass(frozen=True)

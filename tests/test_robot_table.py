@@ -41,6 +41,26 @@ def test_each_paper_robot_gets_the_papers_coefficient_and_limits(robot):
     assert core.k_torque == pytest.approx(k, rel=0.07)
     assert envs.LocomotionCore(envs.LocomotionConfig(robot=robot, num_envs=1, k_torque=2 * k)
                                ).k_torque == pytest.approx(2 * core.k_torque)  # fmt: skip
+    # the paper's compensation: k_τ = s_τ k̂_τ m̄ / m with m̄ Raibo's 27 kg, m the model's mass
+    m = float(envs.build_model(envs.get_robot(robot)).body_mass.sum())
+    paper = envs.LocomotionCore(
+        envs.LocomotionConfig(
+            robot=robot,
+            num_envs=1,
+            torque_scale=0.5,
+            torque_reference_mass=envs.PAPER_REFERENCE_MASS,
+        )
+    )
+    assert paper.k_torque == pytest.approx(0.5 * k * 27.0 / m, rel=1e-12)  # fmt: skip
+
+
+def test_the_papers_reference_robot_weighs_the_reference_mass():
+    # so Raibo's k_τ is the same under either reading, and the table's Raibo row is the paper's
+    assert float(envs.build_model(envs.get_robot("raibo")).body_mass.sum()) == pytest.approx(
+        envs.PAPER_REFERENCE_MASS, abs=1e-9
+    )
+    with pytest.raises(ValueError, match=r"torque_reference_mass"):
+        envs.LocomotionConfig(torque_reference_mass=-1.0).validate()
 
 
 def test_every_built_in_robot_has_a_row_and_the_paper_has_seven():
