@@ -4,7 +4,7 @@ Protocol: each robot is ``recipes/ipo_teacher.py --robot NAME --seed 0`` with th
 defaults and a wall-clock budget (45 min; the humanoid 90 min). Nothing else changes per robot
 but the paper's per-robot values (``envs.ROBOT_DEFAULTS``: k̂_τ and three limits). Runs go one
 at a time into ``benchmarks/results/robot_table/runs/<robot>/``; a finished run is reused (after
-checking that its robot, seed, preset and budget are this protocol's) and a killed one resumed
+checking that its saved config is this protocol's in every field) and a killed one resumed
 (run the same command again). ``--smoke`` writes to ``benchmarks/results/robot_table_smoke/``.
 
 The table (``robot_table.md``, the paper's layout): one row per robot, one column per
