@@ -77,9 +77,9 @@ def traversability(command: torch.Tensor, lin_vel: torch.Tensor, min_speed: floa
 
 
 def summarize_rollout(
-    rollout: TensorDictBase, env: TransformedEnv, constraint_names, policy_dt: float
+    rollout: TensorDictBase, constraint_names, policy_dt: float
 ) -> dict[str, float]:
-    """The evaluation metrics from a ``[N, T]`` rollout of ``env`` (see the module docstring)."""
+    """The evaluation metrics from a ``[N, T]`` rollout of the task (see the module docstring)."""
     nxt = rollout["next"]
     out: dict[str, float] = {
         "tracking_error": float(nxt["signals", "tracking_error"].mean()),
@@ -160,7 +160,7 @@ def evaluate_policy(
         td = env.reset()  # draws the first tiles (from the caps, on a curriculum)
         stages = None if base.core.tiles is None else base.core.tiles.tile_stage.copy()
         ro = env.rollout(steps, policy, break_when_any_done=False, auto_reset=False, tensordict=td)
-        out = summarize_rollout(ro, env, names, cfg.policy_dt)
+        out = summarize_rollout(ro, names, cfg.policy_dt)
         if policy_costs:
             flat = ro.reshape(-1)
             idx = torch.from_numpy(np.random.default_rng(0).permutation(flat.numel())[:8192])
